@@ -1,0 +1,3 @@
+"""The map service: persisted TGNG maps behind a REST API."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,55 @@
+"""Request dependencies as ``Annotated`` aliases: settings, a session, the map, its view."""
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Path, Request
+from sqlalchemy.orm import Session
+
+from service import store
+from service.config import Settings
+from service.learner import LearnerCache
+from service.models import Map
+from service.snapshots import SnapshotCache, SnapshotView
+
+
+def get_app_settings(request: Request) -> Settings:
+    """The settings the app was built with."""
+    return request.app.state.settings
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A session for this request, closed (rolled back if uncommitted) afterwards."""
+    with request.app.state.sessionmaker() as session:
+        yield session
+
+
+def get_snapshots(request: Request) -> SnapshotCache:
+    """The process's cache of map views."""
+    return request.app.state.snapshots
+
+
+def get_learners(request: Request) -> LearnerCache:
+    """The process's cache of learners."""
+    return request.app.state.learners
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+SnapshotsDep = Annotated[SnapshotCache, Depends(get_snapshots)]
+LearnersDep = Annotated[LearnerCache, Depends(get_learners)]
+MapId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The map's id.")]
+
+
+def get_map_row(session: SessionDep, map_id: MapId) -> Map:
+    """The map named in the path, or 404."""
+    return store.get_map(session, map_id)
+
+
+def get_view(session: SessionDep, snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
+    """The immutable view of the map's newest committed version, or 404."""
+    return snapshots.get(session, map_id)
+
+
+MapDep = Annotated[Map, Depends(get_map_row)]
+ViewDep = Annotated[SnapshotView, Depends(get_view)]

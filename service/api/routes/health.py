@@ -1,0 +1,58 @@
+"""Liveness and status."""
+
+import platform
+from importlib import metadata
+
+from fastapi import APIRouter, status
+from sqlalchemy import text
+from sqlalchemy.exc import SQLAlchemyError
+
+import service
+from service import db, store
+from service.api.deps import SessionDep
+from service.errors import ProblemError
+from service.schemas import HealthPublic, StatusPublic
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=HealthPublic)
+def health(session: SessionDep) -> HealthPublic:
+    """Answer 200 when the database answers, else 503."""
+    try:
+        session.execute(text("SELECT 1"))
+    except SQLAlchemyError as exc:
+        raise ProblemError(
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            "database_unavailable",
+            f"the database is not reachable: {type(exc).__name__}",
+        ) from exc
+    return HealthPublic(status="ok", database="ok")
+
+
+def _version(dist: str) -> str:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+@router.get("/v1/status", response_model=StatusPublic)
+def read_status(session: SessionDep) -> StatusPublic:
+    """Service and API versions, how many maps, and what it runs on."""
+    bind = session.get_bind()
+    return StatusPublic(
+        version=service.__version__,
+        api_version="1",
+        maps=store.count_maps(session),
+        database=bind.dialect.name,
+        schema_revision=db.current_revision(bind),
+        build={
+            "tgng": _version("tgng"),
+            "python": platform.python_version(),
+            "numpy": _version("numpy"),
+            "scipy": _version("scipy"),
+            "fastapi": _version("fastapi"),
+            "sqlalchemy": _version("sqlalchemy"),
+        },
+    )

@@ -1,0 +1,76 @@
+"""Creating, listing, reading and deleting maps."""
+
+from fastapi import APIRouter, Response, status
+
+from service import store
+from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, SnapshotsDep
+from service.errors import ProblemError
+from service.models import Map
+from service.params import check_params
+from service.schemas import MapCreate, MapPublic, MapsPublic
+
+router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+
+def to_public(row: Map) -> MapPublic:
+    """The API view of a map row."""
+    return MapPublic(
+        id=row.id,
+        name=row.name,
+        sensor_dim=row.sensor_dim,
+        motor_dim=row.motor_dim,
+        params=row.params,
+        version=row.version,
+        nodes=row.n_nodes,
+        edges=row.n_edges,
+        steps=row.n_steps,
+        created_at=row.created_at,
+        updated_at=row.updated_at,
+    )
+
+
+@router.post("", response_model=MapPublic, status_code=status.HTTP_201_CREATED)
+def create_map(body: MapCreate, session: SessionDep, response: Response) -> MapPublic:
+    """Create an empty map with the given dimensions and TGNG parameters."""
+    params = body.params.model_dump()
+    try:
+        check_params(params, body.sensor_dim, body.motor_dim)
+    except ValueError as exc:
+        raise ProblemError(
+            status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_params", str(exc)
+        ) from exc
+    row = store.create_map(
+        session,
+        name=body.name,
+        sensor_dim=body.sensor_dim,
+        motor_dim=body.motor_dim,
+        params=params,
+    )
+    session.commit()
+    response.headers["Location"] = f"/v1/maps/{row.id}"
+    return to_public(row)
+
+
+@router.get("", response_model=MapsPublic)
+def list_maps(session: SessionDep) -> MapsPublic:
+    """All maps, oldest first."""
+    rows = store.list_maps(session)
+    return MapsPublic(data=[to_public(r) for r in rows], count=len(rows))
+
+
+@router.get("/{map_id}", response_model=MapPublic)
+def read_map(row: MapDep) -> MapPublic:
+    """One map's dimensions, parameters, size, version and timestamps."""
+    return to_public(row)
+
+
+@router.delete("/{map_id}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response)
+def delete_map(
+    map_id: MapId, session: SessionDep, snapshots: SnapshotsDep, learners: LearnersDep
+) -> Response:
+    """Delete a map with its nodes and edges."""
+    store.delete_map(session, map_id)
+    session.commit()
+    snapshots.evict(map_id)
+    learners.drop(map_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

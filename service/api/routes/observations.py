@@ -1,0 +1,89 @@
+"""Where observations enter: a sensor stream learned into a map as one transaction."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, status
+from starlette.concurrency import run_in_threadpool
+
+from service import store
+from service.api.deps import MapId, SettingsDep
+from service.errors import ProblemError
+from service.ingest import parse_stream
+from service.learner import learn
+from service.schemas import IngestResult, Observation, ObservationBatch
+
+router = APIRouter(prefix="/v1/maps", tags=["observations"])
+
+_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {"$ref": "#/components/schemas/ObservationBatch"},
+            },
+            "application/x-ndjson": {
+                "schema": {"$ref": "#/components/schemas/Observation"},
+                "description": "One Observation object per line (expected_steps as a query "
+                "parameter).",
+            },
+        },
+    }
+}
+
+
+@router.post(
+    "/{map_id}/observations",
+    response_model=IngestResult,
+    openapi_extra=_BODY,
+    responses={
+        409: {"description": "expected_steps differs from the map's step count"},
+        413: {"description": "Too many observations or too large a body"},
+        415: {"description": "Neither application/json nor application/x-ndjson"},
+        422: {"description": "A bad observation; the problem names its line"},
+    },
+)
+async def ingest_observations(
+    map_id: MapId,
+    request: Request,
+    settings: SettingsDep,
+    expected_steps: Annotated[
+        int | None, Query(ge=0, description="Same as the body's expected_steps (for NDJSON).")
+    ] = None,
+) -> IngestResult:
+    """Learn a sensor stream: all of it as one new version, or nothing."""
+    app = request.app
+    factory = app.state.sessionmaker
+
+    def dims() -> tuple[int, int]:
+        with factory() as session:
+            row = store.get_map(session, map_id)
+            return row.sensor_dim, row.motor_dim
+
+    sensor_dim, motor_dim = await run_in_threadpool(dims)
+    body = await request.body()
+    stream = await run_in_threadpool(
+        parse_stream,
+        body,
+        request.headers.get("content-type", ""),
+        sensor_dim=sensor_dim,
+        motor_dim=motor_dim,
+        max_observations=settings.max_observations,
+    )
+    if (
+        expected_steps is not None
+        and stream.expected_steps is not None
+        and expected_steps != stream.expected_steps
+    ):
+        raise ProblemError(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            "invalid_request",
+            "expected_steps in the query and in the body differ",
+        )
+    expected = stream.expected_steps if stream.expected_steps is not None else expected_steps
+    return await run_in_threadpool(
+        learn, factory, app.state.learners, app.state.snapshots, map_id, stream, expected
+    )
+
+
+# The body is parsed by hand (for line numbers and NDJSON); these keep its schemas in the spec.
+OPENAPI_MODELS = (Observation, ObservationBatch)

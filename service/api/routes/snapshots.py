@@ -1,0 +1,128 @@
+"""Whole-map snapshots: export in three formats, and import of the exact JSON form."""
+
+import json
+from enum import StrEnum
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Query, Request, Response, status
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from service import export, store
+from service.api.deps import MapId, SessionDep, SettingsDep
+from service.api.routes.maps import to_public
+from service.errors import ProblemError
+from service.ingest import JSON_TYPES, loads_strict
+from service.learner import model_from_state
+from service.params import TGNGParams
+from service.schemas import MapPublic
+
+router = APIRouter(prefix="/v1/maps", tags=["snapshots"])
+
+
+class SnapshotFormat(StrEnum):
+    """Snapshot encodings."""
+
+    json = "json"
+    graphml = "graphml"
+    geojson = "geojson"
+
+
+_MEDIA = {
+    SnapshotFormat.json: "application/json",
+    SnapshotFormat.graphml: "application/graphml+xml",
+    SnapshotFormat.geojson: "application/geo+json",
+}
+
+
+def _dumps(data: Any) -> bytes:
+    """Compact JSON whose floats round-trip exactly."""
+    return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
+
+
+@router.get(
+    "/{map_id}/snapshot",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "json: networkx node-link data (edge list under 'edges', "
+            "parameters and learner state under 'graph'); graphml; geojson (2-D maps). "
+            "The X-Map-Version header gives the version.",
+            "content": {media: {} for media in _MEDIA.values()},
+        }
+    },
+)
+def read_snapshot(
+    request: Request,
+    map_id: MapId,
+    format: Annotated[SnapshotFormat, Query(description="Encoding.")] = SnapshotFormat.json,
+) -> Response:
+    """The whole map at its newest version."""
+    row, state = store.read_map_state(request.app.state.sessionmaker, map_id)
+    headers = {"X-Map-Version": str(row.version)}
+    if format is SnapshotFormat.graphml:
+        content = export.to_graphml(row.name, state)
+    elif format is SnapshotFormat.geojson:
+        content = _dumps(export.to_geojson(row.name, state))
+    else:
+        content = _dumps(export.to_node_link(row.name, row.sensor_dim, row.motor_dim, state))
+    return Response(content, media_type=_MEDIA[format], headers=headers)
+
+
+@router.post(
+    "/import",
+    response_model=MapPublic,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": {"type": "object"}}},
+            "description": "A JSON snapshot from GET /v1/maps/{map_id}/snapshot.",
+        }
+    },
+    responses={422: {"description": "Not a valid snapshot"}},
+)
+async def import_map(request: Request, session: SessionDep, settings: SettingsDep) -> JSONResponse:
+    """Create a map from a JSON snapshot; learning on it continues exactly as on the original."""
+    media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if media not in JSON_TYPES:
+        raise ProblemError(
+            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send the snapshot as application/json",
+        )
+    body = await request.body()
+
+    def create() -> MapPublic:
+        try:
+            data = loads_strict(body)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ProblemError(
+                status.HTTP_400_BAD_REQUEST, "malformed_json", f"not valid JSON: {exc}"
+            ) from exc
+        name, d, m, state = export.from_node_link(data, max_nodes=settings.max_nodes_import)
+        try:
+            TGNGParams.model_validate(state["params"])
+            model_from_state(state).partial_fit(np.zeros((0, d)), np.zeros((0, m)))
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ProblemError(
+                status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_snapshot", str(exc)
+            ) from exc
+        row = store.create_map(
+            session,
+            name=name,
+            sensor_dim=d,
+            motor_dim=m,
+            params=dict(state["params"]),
+            state=state if len(state["nodes"]) else None,
+        )
+        session.commit()
+        return to_public(row)
+
+    public = await run_in_threadpool(create)
+    return JSONResponse(
+        public.model_dump(mode="json"),
+        status_code=status.HTTP_201_CREATED,
+        headers={"Location": f"/v1/maps/{public.id}"},
+    )

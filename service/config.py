@@ -1,0 +1,46 @@
+"""Service settings, read from the environment (prefix ``TGNG_``) through a cached accessor."""
+
+from functools import lru_cache
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the service can be configured with."""
+
+    model_config = SettingsConfigDict(env_prefix="TGNG_", extra="ignore")
+
+    database_url: str = Field(
+        "sqlite:///./tgng.sqlite",
+        description="SQLAlchemy URL: SQLite file by default; postgresql+psycopg://... for many.",
+    )
+    auto_migrate: bool = Field(
+        True,
+        description="Run `alembic upgrade head` on start; if false, refuse an old schema.",
+    )
+    max_observations: int = Field(
+        100_000, ge=1, description="Most observations accepted in one ingest request (413 past it)."
+    )
+    max_body_bytes: int = Field(
+        64 * 1024 * 1024,
+        ge=1024,
+        description="Largest request body accepted, in bytes (413 past it).",
+    )
+    max_nodes_import: int = Field(
+        1_000_000, ge=1, description="Most nodes accepted in an imported snapshot (413 past it)."
+    )
+    max_k: int = Field(1000, ge=1, description="Largest k accepted by /locate.")
+    plan_cache_size: int = Field(
+        256, ge=0, description="Goal activations kept per map version for /act and /plan."
+    )
+    sqlite_busy_timeout_s: float = Field(
+        60.0, gt=0, description="How long a SQLite writer waits for the write lock."
+    )
+    pool_size: int = Field(8, ge=1, description="Connections per worker (PostgreSQL).")
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings; tests call ``get_settings.cache_clear()`` to re-read them."""
+    return Settings()

@@ -1,0 +1,177 @@
+"""Parsing of a sensor stream (JSON body or NDJSON lines) into arrays, rejecting it whole on any
+bad line, with that line's number."""
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from fastapi import status
+
+from service.errors import ProblemError
+
+NDJSON_TYPES = frozenset({"application/x-ndjson", "application/ndjson", "application/jsonl"})
+JSON_TYPES = frozenset({"application/json"})
+_OBSERVATION_KEYS = frozenset({"sensor", "motor", "reset"})
+_BATCH_KEYS = frozenset({"observations", "expected_steps"})
+
+
+@dataclass(frozen=True)
+class ParsedStream:
+    """A validated stream: row t is ``sensors[t]``, reached by ``motors[t]``; ``resets[t]`` starts
+    an episode. ``motor_missing[t]`` marks rows whose motor was null (zeros in ``motors``)."""
+
+    sensors: np.ndarray
+    motors: np.ndarray
+    resets: np.ndarray
+    motor_missing: np.ndarray
+    expected_steps: int | None
+    lines: list[int]
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"{token} is not a JSON number")
+
+
+def loads_strict(text: bytes | str) -> Any:
+    """Strict JSON: NaN and Infinity are syntax errors."""
+    return json.loads(text, parse_constant=_reject_constant)
+
+
+def _bad(detail: str, line: int, index: int) -> ProblemError:
+    return ProblemError(
+        status.HTTP_422_UNPROCESSABLE_CONTENT,
+        "invalid_observation",
+        f"line {line}: {detail}",
+        line=line,
+        index=index,
+    )
+
+
+def _vector(value: Any, dim: int, what: str, line: int, index: int) -> list[float]:
+    """A list of ``dim`` finite JSON numbers, as floats."""
+    if not isinstance(value, list):
+        raise _bad(f"{what} must be an array of {dim} numbers", line, index)
+    if len(value) != dim:
+        raise _bad(f"{what} has {len(value)} values, the map needs {dim}", line, index)
+    out = []
+    for x in value:
+        if type(x) is not float and type(x) is not int:
+            raise _bad(f"{what} holds {x!r}, which is not a number", line, index)
+        try:
+            f = float(x)
+        except OverflowError:
+            f = math.inf
+        if not math.isfinite(f):
+            raise _bad(f"{what} holds a number that is not finite", line, index)
+        out.append(f)
+    return out
+
+
+def parse_stream(
+    body: bytes, content_type: str, *, sensor_dim: int, motor_dim: int, max_observations: int
+) -> ParsedStream:
+    """Validate a whole request body before anything is learned."""
+    media = content_type.split(";", 1)[0].strip().lower()
+    expected_steps: Any = None
+    if media in JSON_TYPES:
+        try:
+            doc = loads_strict(body)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ProblemError(
+                status.HTTP_400_BAD_REQUEST, "malformed_json", f"the body is not valid JSON: {exc}"
+            ) from exc
+        if not isinstance(doc, dict) or not isinstance(doc.get("observations"), list):
+            raise ProblemError(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                "invalid_request",
+                'the body must be an object {"observations": [...], "expected_steps": N}',
+            )
+        unknown = set(doc) - _BATCH_KEYS
+        if unknown:
+            raise ProblemError(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                "invalid_request",
+                f"unknown fields: {sorted(unknown)}",
+            )
+        expected_steps = doc.get("expected_steps")
+        items = doc["observations"]
+        if len(items) > max_observations:
+            raise too_many(len(items), max_observations)
+        numbered = [(i + 1, obj) for i, obj in enumerate(items)]
+    elif media in NDJSON_TYPES:
+        numbered = []
+        for line_no, raw in enumerate(body.split(b"\n"), start=1):
+            if not raw.strip():
+                continue
+            if len(numbered) >= max_observations:
+                raise too_many(len(numbered) + 1, max_observations)
+            try:
+                numbered.append((line_no, loads_strict(raw)))
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise ProblemError(
+                    status.HTTP_400_BAD_REQUEST,
+                    "malformed_json",
+                    f"line {line_no}: not valid JSON: {exc}",
+                    line=line_no,
+                    index=len(numbered),
+                ) from exc
+    else:
+        raise ProblemError(
+            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            f"send application/json or application/x-ndjson, not {media or 'nothing'}",
+        )
+    if expected_steps is not None and (type(expected_steps) is not int or expected_steps < 0):
+        raise ProblemError(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            "invalid_request",
+            "expected_steps must be a non-negative integer",
+        )
+
+    n = len(numbered)
+    sensors = np.empty((n, sensor_dim), dtype=np.float64)
+    motors = np.zeros((n, motor_dim), dtype=np.float64)
+    resets = np.zeros(n, dtype=bool)
+    missing = np.zeros(n, dtype=bool)
+    for t, (line, obj) in enumerate(numbered):
+        if not isinstance(obj, dict):
+            raise _bad("an observation must be a JSON object", line, t)
+        unknown = set(obj) - _OBSERVATION_KEYS
+        if unknown:
+            raise _bad(f"unknown fields {sorted(unknown)}", line, t)
+        if "sensor" not in obj:
+            raise _bad("sensor is required", line, t)
+        sensors[t] = _vector(obj["sensor"], sensor_dim, "sensor", line, t)
+        reset = obj.get("reset", False)
+        if type(reset) is not bool:
+            raise _bad("reset must be true or false", line, t)
+        resets[t] = reset
+        motor = obj.get("motor")
+        if motor is None:
+            missing[t] = True
+        else:
+            motors[t] = _vector(motor, motor_dim, "motor", line, t)
+    # A motor may be null only where there is no previous reading to have moved from.
+    bad = np.nonzero(missing & ~resets)[0]
+    bad = bad[bad > 0]
+    if len(bad):
+        t = int(bad[0])
+        raise _bad("motor is required unless reset is true", numbered[t][0], t)
+    return ParsedStream(
+        sensors, motors, resets, missing, expected_steps, [line for line, _ in numbered]
+    )
+
+
+def too_many(count: int, limit: int) -> ProblemError:
+    """The 413 for a request with more observations than allowed."""
+    return ProblemError(
+        status.HTTP_413_CONTENT_TOO_LARGE,
+        "too_many_observations",
+        f"at most {limit} observations per request (got at least {count}); split the stream",
+        limit=limit,
+    )

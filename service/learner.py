@@ -1,0 +1,121 @@
+"""Learning a stream into a map in one transaction: lock, check, partial_fit, write, commit."""
+
+import threading
+from typing import Any
+
+from fastapi import status
+from sqlalchemy.orm import Session, sessionmaker
+
+from service import store
+from service.db import write_session
+from service.errors import ProblemError
+from service.ingest import ParsedStream
+from service.schemas import IngestResult
+from service.snapshots import SnapshotCache
+from tgng.learner import TGNG
+
+
+class LearnerCache:
+    """The last learner this process committed for each map, reusable while the database still
+    holds that version (so an ingest need not reload the map's rows)."""
+
+    def __init__(self) -> None:
+        self._items: dict[int, tuple[int, TGNG, dict[str, Any]]] = {}
+        self._lock = threading.Lock()
+
+    def take(self, map_id: int, version: int) -> tuple[TGNG, dict[str, Any]] | None:
+        """Remove and return the learner of ``version``, if held; a stale one is dropped."""
+        with self._lock:
+            item = self._items.pop(map_id, None)
+        if item is None or item[0] != version:
+            return None
+        return item[1], item[2]
+
+    def put(self, map_id: int, version: int, model: TGNG, state: dict[str, Any]) -> None:
+        """Hold the learner of a committed version."""
+        with self._lock:
+            held = self._items.get(map_id)
+            if held is None or held[0] < version:
+                self._items[map_id] = (version, model, state)
+
+    def drop(self, map_id: int) -> None:
+        """Forget a map."""
+        with self._lock:
+            self._items.pop(map_id, None)
+
+
+def model_from_state(state: dict[str, Any]) -> TGNG:
+    """A learner that continues ``state`` exactly (a fresh one for a map with no nodes)."""
+    if len(state["nodes"]) == 0:
+        return TGNG(**state["params"])
+    return TGNG.from_state(state)
+
+
+def _conflict(row_steps: int, row_version: int, expected: int) -> ProblemError:
+    return ProblemError(
+        status.HTTP_409_CONFLICT,
+        "steps_mismatch",
+        f"expected_steps is {expected} but the map has learned {row_steps} steps",
+        current_steps=row_steps,
+        version=row_version,
+    )
+
+
+def learn(
+    factory: sessionmaker[Session],
+    learners: LearnerCache,
+    snapshots: SnapshotCache,
+    map_id: int,
+    stream: ParsedStream,
+    expected_steps: int | None,
+) -> IngestResult:
+    """Learn the whole stream and commit it as one new version, or change nothing."""
+    with write_session(factory) as session:
+        row = store.lock_map(session, map_id)
+        if expected_steps is not None and expected_steps != row.n_steps:
+            raise _conflict(row.n_steps, row.version, expected_steps)
+        if len(stream) == 0:
+            return IngestResult(
+                map_id=map_id,
+                version=row.version,
+                accepted=0,
+                nodes=row.n_nodes,
+                edges=row.n_edges,
+                steps=row.n_steps,
+            )
+        if stream.motor_missing[0] and not stream.resets[0] and row.previous_input is not None:
+            raise ProblemError(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                "invalid_observation",
+                f"line {stream.lines[0]}: motor is required unless reset is true "
+                "(the map has a previous reading)",
+                line=stream.lines[0],
+                index=0,
+            )
+        cached = learners.take(map_id, row.version)
+        if cached is None:
+            old_state = store.load_state(session, row)
+            model = model_from_state(old_state)
+        else:
+            model, old_state = cached
+        try:
+            model.partial_fit(stream.sensors, stream.motors, resets=stream.resets)
+        except ValueError as exc:
+            raise ProblemError(
+                status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_observation", str(exc)
+            ) from exc
+        new_state = model.get_state()
+        store.save_state(session, row, old_state, new_state)
+        session.commit()
+        result = IngestResult(
+            map_id=map_id,
+            version=row.version,
+            accepted=len(stream),
+            nodes=row.n_nodes,
+            edges=row.n_edges,
+            steps=row.n_steps,
+        )
+        sensor_dim, motor_dim = row.sensor_dim, row.motor_dim
+    learners.put(map_id, result.version, model, new_state)
+    snapshots.publish(map_id, result.version, sensor_dim, motor_dim, new_state)
+    return result

@@ -1,0 +1,77 @@
+"""Builds the FastAPI app: settings, database (migrated on start), caches, routes, errors."""
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from fastapi.routing import APIRoute
+
+import service
+from service import db
+from service.api.routes import health, maps, navigation, observations, snapshots
+from service.config import Settings, get_settings
+from service.errors import install_error_handlers
+from service.learner import LearnerCache
+from service.middleware import BodySizeLimit
+from service.snapshots import SnapshotCache
+
+DESCRIPTION = (
+    "Persisted TGNG sensorimotor maps: learn from sensor streams, locate, plan and act. "
+    "Errors are RFC 9457 application/problem+json with a stable `code`."
+)
+
+
+def operation_id(route: APIRoute) -> str:
+    """Stable operationIds: the route function's name."""
+    return route.name
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """The spec, with the hand-parsed observation bodies' schemas added to the components."""
+    if app.openapi_schema is None:
+        spec = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        schemas = spec.setdefault("components", {}).setdefault("schemas", {})
+        for model in observations.OPENAPI_MODELS:
+            schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+            schemas.update(schema.pop("$defs", {}))
+            schemas[model.__name__] = schema
+        app.openapi_schema = spec
+    return app.openapi_schema
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The map service; the database is opened and migrated when the app starts."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = db.make_engine(settings)
+        db.prepare_schema(engine, settings)
+        factory = db.make_sessionmaker(engine)
+        app.state.engine = engine
+        app.state.sessionmaker = factory
+        app.state.snapshots = SnapshotCache(factory, settings.plan_cache_size)
+        app.state.learners = LearnerCache()
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(
+        title="TGNG map service",
+        version=service.__version__,
+        description=DESCRIPTION,
+        generate_unique_id_function=operation_id,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    for module in (health, maps, snapshots, observations, navigation):
+        app.include_router(module.router)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app

@@ -1,0 +1,50 @@
+"""ASGI middleware that refuses request bodies above the configured size with a 413."""
+
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.errors import problem_response
+
+
+class BodySizeLimit:
+    """413 when Content-Length says too much, or when the streamed body grows past the limit."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length")
+        if declared is not None:
+            try:
+                size = int(declared)
+            except ValueError:
+                size = -1
+            if size < 0:
+                response = problem_response(400, "bad_request", "invalid Content-Length")
+                await response(scope, receive, send)
+                return
+            if size > self.max_bytes:
+                response = problem_response(
+                    413,
+                    "body_too_large",
+                    f"the body has {size} bytes; at most {self.max_bytes} are accepted",
+                    limit=self.max_bytes,
+                )
+                await response(scope, receive, send)
+                return
+        received = 0
+
+        async def limited() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise HTTPException(413, f"the body exceeds {self.max_bytes} bytes")
+            return message
+
+        await self.app(scope, limited, send)

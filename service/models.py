@@ -1,0 +1,93 @@
+"""SQLAlchemy ORM models: a map row (with its learner state), its nodes and its edges."""
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    DateTime,
+    Double,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    """The current time, timezone-aware in UTC."""
+    return datetime.now(UTC)
+
+
+class Base(DeclarativeBase):
+    """Declarative base whose metadata carries the naming convention the migrations use."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Map(Base):
+    """One learned map: its dimensions, TGNG parameters, learner state and version."""
+
+    __tablename__ = "maps"
+    # Never reuse the id of a deleted map: caches are keyed by (map id, version).
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(200))
+    sensor_dim: Mapped[int] = mapped_column(Integer)
+    motor_dim: Mapped[int] = mapped_column(Integer)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    # Rises by one with every committed change; readers compare it to their cached snapshot.
+    version: Mapped[int] = mapped_column(BigInteger, default=1)
+    n_nodes: Mapped[int] = mapped_column(Integer, default=0)
+    n_edges: Mapped[int] = mapped_column(Integer, default=0)
+    # Learner state beyond nodes and edges (see tgng.learner.TGNG.get_state).
+    n_steps: Mapped[int] = mapped_column(BigInteger, default=0)
+    state_version: Mapped[int] = mapped_column(Integer, default=1)
+    error: Mapped[float] = mapped_column(Double, default=0.0)
+    # Running mean of the input change behind theta="auto".
+    input_change: Mapped[float] = mapped_column(Double, default=0.0)
+    n_changes: Mapped[float] = mapped_column(Double, default=0.0)
+    previous_winner: Mapped[int] = mapped_column(Integer, default=-1)
+    # float64 little-endian bytes, or NULL when there is no previous reading.
+    previous_input: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Node(Base):
+    """One node of a map: its index in the learner and its prototype vector."""
+
+    __tablename__ = "nodes"
+
+    map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True)
+    idx: Mapped[int] = mapped_column(Integer, primary_key=True)
+    # float64 little-endian bytes of length 8 * sensor_dim: exact on every backend.
+    prototype: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class Edge(Base):
+    """One undirected learner edge (in creation order) with its two directed halves."""
+
+    __tablename__ = "edges"
+
+    map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True)
+    idx: Mapped[int] = mapped_column(Integer, primary_key=True)
+    source: Mapped[int] = mapped_column(Integer)
+    target: Mapped[int] = mapped_column(Integer)
+    exp_forward: Mapped[float] = mapped_column(Double)
+    exp_backward: Mapped[float] = mapped_column(Double)
+    # float64 little-endian mean motor vectors, source->target and target->source.
+    motor_forward: Mapped[bytes] = mapped_column(LargeBinary)
+    motor_backward: Mapped[bytes] = mapped_column(LargeBinary)

@@ -1,0 +1,179 @@
+"""Answering locate, plan and act on a snapshot view with tgng.planner and tgng.controller:
+requests are localised, constraints translated, and goal activations cached per version."""
+
+import json
+import math
+
+import numpy as np
+from fastapi import status
+
+from service.errors import ProblemError
+from service.schemas import (
+    ActPublic,
+    ActRequest,
+    ConstraintsIn,
+    LocateRequest,
+    LocateResult,
+    NodeMatch,
+    Place,
+    PlanPublic,
+    PlanRequest,
+)
+from service.snapshots import SnapshotView
+from tgng.controller import control_motor
+from tgng.planner import Constraints, NoPath, goal_activation, parse_direction, plan, reachable_from
+
+
+def _unprocessable(code: str, detail: str, **extra: object) -> ProblemError:
+    return ProblemError(status.HTTP_422_UNPROCESSABLE_CONTENT, code, detail, **extra)
+
+
+def _require_nodes(view: SnapshotView) -> None:
+    if view.tree is None:
+        raise ProblemError(
+            status.HTTP_409_CONFLICT,
+            "map_empty",
+            "the map has no nodes yet; post observations first",
+            version=view.version,
+        )
+
+
+def _check_sensor(view: SnapshotView, sensor: list[float], what: str) -> np.ndarray:
+    if len(sensor) != view.sensor_dim:
+        raise _unprocessable(
+            "dimension_mismatch",
+            f"{what} has {len(sensor)} values, the map's sensors have {view.sensor_dim}",
+        )
+    return np.asarray(sensor, dtype=np.float64)
+
+
+def nearest(view: SnapshotView, sensor: list[float], what: str = "sensor") -> int:
+    """The node whose prototype is nearest to a reading."""
+    _require_nodes(view)
+    _, idx = view.tree.query(_check_sensor(view, sensor, what), k=1)
+    return int(idx)
+
+
+def resolve(view: SnapshotView, place: Place, what: str) -> int:
+    """A node id for a place given as a reading or as a node id."""
+    _require_nodes(view)
+    if place.node is None:
+        return nearest(view, place.sensor, f"{what}.sensor")
+    if place.node >= view.n_nodes:
+        raise _unprocessable(
+            "unknown_node",
+            f"{what} node {place.node} is not in the map (0..{view.n_nodes - 1})",
+            node=place.node,
+        )
+    return place.node
+
+
+def to_constraints(view: SnapshotView, body: ConstraintsIn) -> Constraints:
+    """The planner's constraints: regions become avoided nodes, every key and id is checked."""
+    for key in body.direction_penalties:
+        try:
+            parse_direction(key, view.motor_dim)
+        except ValueError as exc:
+            raise _unprocessable("invalid_constraints", str(exc)) from exc
+    avoid = set()
+    for node in body.avoid_nodes:
+        if node >= view.n_nodes:
+            raise _unprocessable(
+                "unknown_node", f"avoid_nodes: node {node} is not in the map", node=node
+            )
+        avoid.add(node)
+    for region in body.avoid_regions:
+        center = _check_sensor(view, region.center, "avoid_regions.center")
+        avoid.update(int(i) for i in view.tree.query_ball_point(center, r=region.radius))
+    return Constraints(
+        direction_penalties=dict(body.direction_penalties),
+        avoid_nodes=frozenset(avoid),
+        effort=body.effort,
+    )
+
+
+def activation(view: SnapshotView, goal: int, constraints: Constraints, gamma: float) -> np.ndarray:
+    """The goal activation (eq. 3), computed once per version, goal, constraints and gamma."""
+    key = (
+        goal,
+        json.dumps(sorted(constraints.direction_penalties.items())),
+        tuple(sorted(constraints.avoid_nodes)),
+        constraints.effort,
+        gamma,
+    )
+    a = view.cached(key, lambda: goal_activation(view.graph, goal, constraints, gamma=gamma))
+    a.setflags(write=False)
+    return a
+
+
+def locate(view: SnapshotView, body: LocateRequest, max_k: int) -> LocateResult:
+    """The k nearest nodes to a reading (within ``radius`` if given), closest first."""
+    _require_nodes(view)
+    if body.k > max_k:
+        raise _unprocessable("invalid_request", f"k may be at most {max_k}")
+    x = _check_sensor(view, body.sensor, "sensor")
+    k = min(body.k, view.n_nodes)
+    bound = math.inf if body.radius is None else body.radius
+    dist, idx = view.tree.query(x, k=k, distance_upper_bound=bound)
+    dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+    nodes = view.graph.nodes
+    matches = [
+        NodeMatch(node=int(i), distance=float(d), prototype=nodes[i].tolist())
+        for d, i in zip(dist, idx, strict=True)
+        if i < view.n_nodes
+    ]
+    return LocateResult(version=view.version, matches=matches)
+
+
+def _unreachable(exc: NoPath) -> ProblemError:
+    return _unprocessable("unreachable", str(exc), reason=exc.reason)
+
+
+def plan_route(view: SnapshotView, body: PlanRequest) -> PlanPublic:
+    """The library's plan from start to goal under the constraints."""
+    start = resolve(view, body.start, "start")
+    goal = resolve(view, body.goal, "goal")
+    constraints = to_constraints(view, body.constraints)
+    a = activation(view, goal, constraints, body.gamma)
+    try:
+        p = plan(view.graph, start, goal, constraints, gamma=body.gamma, activation=a)
+    except NoPath as exc:
+        raise _unreachable(exc) from exc
+    return PlanPublic(
+        version=view.version,
+        start_node=start,
+        goal_node=goal,
+        nodes=p.nodes,
+        motors=p.motors.tolist(),
+        prototypes=view.graph.nodes[p.nodes].tolist(),
+        cost=p.cost,
+        activation=p.activation,
+        length=p.length,
+        hops=p.hops,
+    )
+
+
+def act(view: SnapshotView, body: ActRequest) -> ActPublic:
+    """One control step: the active node and the motor vector to execute toward the goal."""
+    node = nearest(view, body.sensor)
+    goal = resolve(view, body.goal, "goal")
+    constraints = to_constraints(view, body.constraints)
+    a = activation(view, goal, constraints, body.gamma)
+    if node == goal:
+        motor = np.zeros(view.motor_dim)
+    elif not a[node] > 0:
+        if node in constraints.avoid_nodes or reachable_from(view.graph, node)[goal]:
+            raise _unreachable(
+                NoPath(f"the constraints cut node {goal} off from node {node}", "constraints")
+            )
+        raise _unreachable(NoPath(f"the map has no path from node {node} to node {goal}", "map"))
+    else:
+        motor = control_motor(view.graph, a, node, mode=body.mode)
+    return ActPublic(
+        version=view.version,
+        node=node,
+        goal_node=goal,
+        motor=motor.tolist(),
+        activation=float(a[node]),
+        at_goal=node == goal,
+    )

@@ -1,0 +1,206 @@
+"""Request and response bodies of API version 1 (pydantic), apart from the ORM models."""
+
+from datetime import datetime
+from typing import Annotated, Any, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from service.params import TGNGParams
+
+# JSON numbers only (no strings, no booleans), and never NaN or infinity.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Vector = Annotated[list[Finite], Field(min_length=1, max_length=4096)]
+NodeId = Annotated[int, Field(ge=0, strict=True)]
+DIRECTION_KEY = r"^[+-]([xy]|[0-9]+)$"
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class MapCreate(_Body):
+    """A new, empty map."""
+
+    name: str = Field(min_length=1, max_length=200)
+    sensor_dim: int = Field(ge=1, le=4096, strict=True)
+    motor_dim: int = Field(2, ge=1, le=64, strict=True)
+    params: TGNGParams = Field(default_factory=TGNGParams)
+
+
+class MapPublic(BaseModel):
+    """A map's description: dimensions, parameters, size and version."""
+
+    id: int
+    name: str
+    sensor_dim: int
+    motor_dim: int
+    params: dict[str, Any]
+    version: int = Field(description="Rises by one with every committed change.")
+    nodes: int
+    edges: int = Field(description="Edges with experience in at least one direction.")
+    steps: int = Field(description="Observations learned so far.")
+    created_at: datetime
+    updated_at: datetime
+
+
+class MapsPublic(BaseModel):
+    """All maps."""
+
+    data: list[MapPublic]
+    count: int
+
+
+class Observation(_Body):
+    """One sensor reading and the motor vector executed to arrive at it."""
+
+    sensor: Vector
+    motor: Vector | None = Field(
+        None, description="Motor executed to arrive at this reading; null at a reset."
+    )
+    reset: bool = Field(
+        False, description="Start a new episode: no edge from the previous reading."
+    )
+
+
+class ObservationBatch(_Body):
+    """A sensor stream, learned as one transaction (also accepted as application/x-ndjson)."""
+
+    observations: list[Observation]
+    expected_steps: int | None = Field(
+        None, ge=0, description="If given, must equal the map's step count (else 409)."
+    )
+
+
+class IngestResult(BaseModel):
+    """What an ingest committed."""
+
+    map_id: int
+    version: int
+    accepted: int
+    nodes: int
+    edges: int
+    steps: int
+
+
+class LocateRequest(_Body):
+    """A sensor reading to find on the map."""
+
+    sensor: Vector
+    k: int = Field(1, ge=1, strict=True)
+    radius: Finite | None = Field(None, ge=0, description="Only nodes within this distance.")
+
+
+class NodeMatch(BaseModel):
+    """A node near the reading."""
+
+    node: int
+    distance: float
+    prototype: list[float]
+
+
+class LocateResult(BaseModel):
+    """The nearest nodes, closest first."""
+
+    version: int
+    matches: list[NodeMatch]
+
+
+class Place(_Body):
+    """A place on the map: a sensor reading (localised to its nearest node) or a node id."""
+
+    sensor: Vector | None = None
+    node: NodeId | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Self:
+        if (self.sensor is None) == (self.node is None):
+            raise ValueError("give exactly one of 'sensor' or 'node'")
+        return self
+
+
+class Region(_Body):
+    """A ball in sensor space whose nodes the path must avoid."""
+
+    center: Vector
+    radius: Finite = Field(ge=0)
+
+
+class ConstraintsIn(_Body):
+    """Preferences and prohibitions for planning."""
+
+    direction_penalties: dict[
+        Annotated[str, Field(pattern=DIRECTION_KEY)], Annotated[Finite, Field(ge=0, le=1)]
+    ] = Field(
+        default_factory=dict,
+        description="Penalty in [0, 1] per motor direction: +x -x +y -y (first two motor "
+        "dimensions) or +0 -0 +1 -1 ... for any.",
+    )
+    avoid_nodes: list[NodeId] = Field(default_factory=list)
+    avoid_regions: list[Region] = Field(default_factory=list)
+    effort: Finite = Field(0.0, ge=0, description="Cost per unit of motor-vector norm.")
+
+
+Gamma = Annotated[Finite, Field(gt=0, lt=1, description="Discount of the goal activation.")]
+
+
+class PlanRequest(_Body):
+    """A start, a goal, and how to get there."""
+
+    start: Place
+    goal: Place
+    constraints: ConstraintsIn = Field(default_factory=ConstraintsIn)
+    gamma: Gamma = 0.9
+
+
+class PlanPublic(BaseModel):
+    """A path from start to goal with the motors that walk it."""
+
+    version: int
+    start_node: int
+    goal_node: int
+    nodes: list[int]
+    motors: list[list[float]] = Field(description="One motor vector per hop.")
+    prototypes: list[list[float]]
+    cost: float = Field(description="-log of the start's activation.")
+    activation: float
+    length: float = Field(description="Sum of the motor vectors' norms.")
+    hops: int
+
+
+class ActRequest(_Body):
+    """One closed-loop control step: where am I, which way to the goal."""
+
+    sensor: Vector
+    goal: Place
+    constraints: ConstraintsIn = Field(default_factory=ConstraintsIn)
+    mode: Literal["weighted", "best"] = "weighted"
+    gamma: Gamma = 0.9
+
+
+class ActPublic(BaseModel):
+    """The motor vector to execute next."""
+
+    version: int
+    node: int = Field(description="The active node (nearest to the sensor reading).")
+    goal_node: int
+    motor: list[float]
+    activation: float
+    at_goal: bool
+
+
+class HealthPublic(BaseModel):
+    """Liveness with a database round trip."""
+
+    status: Literal["ok"]
+    database: Literal["ok"]
+
+
+class StatusPublic(BaseModel):
+    """What is running and what it serves."""
+
+    version: str
+    api_version: str
+    maps: int
+    database: str
+    schema_revision: str | None
+    build: dict[str, str]

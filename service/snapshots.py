@@ -1,0 +1,126 @@
+"""Immutable in-memory views of map versions (CSR graph + KD-tree), shared by all readers.
+
+A reader asks the database for the map's committed version (one primary-key lookup) and uses the
+cached view if it is of that version; otherwise it builds one from the rows of a single
+consistent read transaction. Views are never modified, only replaced, so a reader can never see a
+half-applied ingest, and reading never waits for a writer.
+"""
+
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+from sqlalchemy.orm import Session, sessionmaker
+
+from service import store
+from tgng.graph import SensorimotorGraph
+
+
+@dataclass(frozen=True, eq=False)
+class SnapshotView:
+    """One map version, read-only: the planner's graph, a KD-tree over prototypes, and a small
+    cache of goal activations computed on this version."""
+
+    map_id: int
+    version: int
+    sensor_dim: int
+    motor_dim: int
+    graph: SensorimotorGraph
+    tree: cKDTree | None
+    cache_size: int = 256
+    _cache: OrderedDict[Hashable, Any] = field(default_factory=OrderedDict, repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    @property
+    def n_nodes(self) -> int:
+        """How many nodes the map has."""
+        return int(self.graph.nodes.shape[0])
+
+    def cached(self, key: Hashable, compute: Callable[[], Any]) -> Any:
+        """``compute()`` once per key on this version (LRU of ``cache_size`` entries)."""
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        value = compute()
+        with self._lock:
+            self._cache[key] = value
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        return value
+
+
+def build_view(
+    map_id: int,
+    version: int,
+    sensor_dim: int,
+    motor_dim: int,
+    state: dict[str, Any],
+    cache_size: int = 256,
+) -> SnapshotView:
+    """A view of one learner state."""
+    graph = SensorimotorGraph.from_state(state)
+    nodes = np.asarray(graph.nodes, dtype=np.float64)
+    tree = cKDTree(nodes) if len(nodes) else None
+    return SnapshotView(map_id, version, sensor_dim, motor_dim, graph, tree, cache_size)
+
+
+class SnapshotCache:
+    """The newest view of each map this process has seen, replaced atomically."""
+
+    def __init__(self, factory: sessionmaker[Session], cache_size: int = 256) -> None:
+        self._factory = factory
+        self._cache_size = cache_size
+        self._views: dict[int, SnapshotView] = {}
+        self._lock = threading.Lock()
+        self._build_locks: dict[int, threading.Lock] = {}
+
+    def _install(self, view: SnapshotView) -> SnapshotView:
+        """Keep ``view`` unless a newer one is already there; return the one kept."""
+        with self._lock:
+            held = self._views.get(view.map_id)
+            if held is not None and held.version >= view.version:
+                return held
+            self._views[view.map_id] = view
+            return view
+
+    def publish(
+        self, map_id: int, version: int, sensor_dim: int, motor_dim: int, state: dict[str, Any]
+    ) -> None:
+        """Install the view of a version this process just committed."""
+        self._install(build_view(map_id, version, sensor_dim, motor_dim, state, self._cache_size))
+
+    def evict(self, map_id: int) -> None:
+        """Forget a (deleted) map."""
+        with self._lock:
+            self._views.pop(map_id, None)
+
+    def get(self, session: Session, map_id: int) -> SnapshotView:
+        """The view of the map's newest committed version (404 if there is no such map)."""
+        version = store.current_version(session, map_id)
+        session.rollback()  # end the read transaction: a rebuild reads in its own
+        if version is None:
+            self.evict(map_id)
+            raise store.not_found(map_id)
+        with self._lock:
+            view = self._views.get(map_id)
+            if view is not None and view.version >= version:
+                return view
+            build_lock = self._build_locks.setdefault(map_id, threading.Lock())
+        with build_lock:  # one rebuild per map at a time; the others then find it done
+            with self._lock:
+                view = self._views.get(map_id)
+            if view is not None and view.version >= version:
+                return view
+            return self._install(self._load(map_id))
+
+    def _load(self, map_id: int) -> SnapshotView:
+        """Build a view from the rows of one consistent read."""
+        row, state = store.read_map_state(self._factory, map_id)
+        return build_view(
+            map_id, row.version, row.sensor_dim, row.motor_dim, state, self._cache_size
+        )

@@ -1,0 +1,302 @@
+"""Persistence of maps: the map row with its learner state, node rows and edge rows.
+
+Vectors are stored as little-endian float64 bytes, so every float round-trips bit for bit on
+SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
+"""
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy import bindparam, delete, func, insert, select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.errors import ProblemError
+from service.models import Edge, Map, Node, utcnow
+
+F8 = np.dtype("<f8")
+_NODES = Node.__table__
+_EDGES = Edge.__table__
+
+
+def to_blob(values: np.ndarray) -> bytes:
+    """Exact bytes of a float vector."""
+    return np.ascontiguousarray(values, dtype=F8).tobytes()
+
+
+def from_blob(blob: bytes) -> np.ndarray:
+    """The float64 vector stored by :func:`to_blob` (a fresh, writable array)."""
+    return np.frombuffer(blob, dtype=F8).astype(np.float64)
+
+
+def not_found(map_id: int) -> ProblemError:
+    """The 404 for an unknown map id."""
+    return ProblemError(404, "map_not_found", f"no map with id {map_id}", map_id=map_id)
+
+
+def get_map(session: Session, map_id: int) -> Map:
+    """The map row, or 404."""
+    row = session.get(Map, map_id)
+    if row is None:
+        raise not_found(map_id)
+    return row
+
+
+def lock_map(session: Session, map_id: int) -> Map:
+    """The map row, locked for this transaction (FOR UPDATE on PostgreSQL; SQLite holds its write
+    lock from BEGIN IMMEDIATE), re-read from the database; or 404."""
+    stmt = select(Map).where(Map.id == map_id).with_for_update()
+    row = session.execute(stmt, execution_options={"populate_existing": True}).scalar_one_or_none()
+    if row is None:
+        raise not_found(map_id)
+    return row
+
+
+def current_version(session: Session, map_id: int) -> int | None:
+    """The map's committed version (one primary-key lookup), or None if it does not exist."""
+    return session.execute(select(Map.version).where(Map.id == map_id)).scalar_one_or_none()
+
+
+def count_maps(session: Session) -> int:
+    """How many maps there are."""
+    return session.execute(select(func.count()).select_from(Map)).scalar_one()
+
+
+def list_maps(session: Session) -> list[Map]:
+    """All map rows, oldest first."""
+    return list(session.execute(select(Map).order_by(Map.id)).scalars())
+
+
+def create_map(
+    session: Session,
+    *,
+    name: str,
+    sensor_dim: int,
+    motor_dim: int,
+    params: dict[str, Any],
+    state: dict[str, Any] | None = None,
+) -> Map:
+    """A new map row (and its node and edge rows when created from a learner state)."""
+    row = Map(
+        name=name,
+        sensor_dim=sensor_dim,
+        motor_dim=motor_dim,
+        params=params,
+        version=1,
+        n_nodes=0,
+        n_edges=0,
+        n_steps=0,
+        state_version=1,
+        error=0.0,
+        input_change=0.0,
+        n_changes=0.0,
+        previous_winner=-1,
+        previous_input=None,
+    )
+    session.add(row)
+    session.flush()
+    if state is not None:
+        save_state(session, row, None, state, bump_version=False)
+    return row
+
+
+def delete_map(session: Session, map_id: int) -> None:
+    """Remove a map with its nodes and edges, or 404."""
+    row = get_map(session, map_id)
+    session.execute(delete(Node).where(Node.map_id == map_id))
+    session.execute(delete(Edge).where(Edge.map_id == map_id))
+    session.delete(row)
+
+
+def empty_state(row: Map) -> dict[str, Any]:
+    """The state of a map that has learned nothing (no nodes): what a fresh learner would have."""
+    d, m = row.sensor_dim, row.motor_dim
+    return {
+        "version": int(row.state_version),
+        "params": dict(row.params),
+        "nodes": np.zeros((0, d)),
+        "edges": np.zeros((0, 2), dtype=np.int64),
+        "experience": np.zeros((0, 2)),
+        "motors": np.zeros((0, 2, m)),
+        "motor_dim": m,
+        "error": 0.0,
+        "previous_winner": -1,
+        "previous_input": None,
+        "n_steps": 0,
+        "input_change": 0.0,
+        "n_changes": 0.0,
+    }
+
+
+def load_state(session: Session, row: Map) -> dict[str, Any]:
+    """The learner state (``TGNG.get_state`` format) of a map, read from its rows."""
+    d, m = row.sensor_dim, row.motor_dim
+    node_rows = session.execute(
+        select(Node.idx, Node.prototype).where(Node.map_id == row.id).order_by(Node.idx)
+    ).all()
+    n = len(node_rows)
+    if any(idx != i for i, (idx, _) in enumerate(node_rows)):
+        raise RuntimeError(f"map {row.id}: node rows are not numbered 0..{n - 1}")
+    nodes = np.frombuffer(b"".join(p for _, p in node_rows), dtype=F8).astype(np.float64)
+    edge_rows = session.execute(
+        select(
+            Edge.idx,
+            Edge.source,
+            Edge.target,
+            Edge.exp_forward,
+            Edge.exp_backward,
+            Edge.motor_forward,
+            Edge.motor_backward,
+        )
+        .where(Edge.map_id == row.id)
+        .order_by(Edge.idx)
+    ).all()
+    e = len(edge_rows)
+    if any(r.idx != i for i, r in enumerate(edge_rows)):
+        raise RuntimeError(f"map {row.id}: edge rows are not numbered 0..{e - 1}")
+    motors = np.frombuffer(
+        b"".join(r.motor_forward + r.motor_backward for r in edge_rows), dtype=F8
+    ).astype(np.float64)
+    if n == 0:
+        return empty_state(row)
+    return {
+        "version": int(row.state_version),
+        "params": dict(row.params),
+        "nodes": nodes.reshape(n, d),
+        "edges": np.array([(r.source, r.target) for r in edge_rows], dtype=np.int64).reshape(e, 2),
+        "experience": np.array(
+            [(r.exp_forward, r.exp_backward) for r in edge_rows], dtype=np.float64
+        ).reshape(e, 2),
+        "motors": motors.reshape(e, 2, m),
+        "motor_dim": m,
+        "error": float(row.error),
+        "previous_winner": int(row.previous_winner),
+        "previous_input": None if row.previous_input is None else from_blob(row.previous_input),
+        "n_steps": int(row.n_steps),
+        "input_change": float(row.input_change),
+        "n_changes": float(row.n_changes),
+    }
+
+
+def _changed_rows(old: np.ndarray | None, new: np.ndarray) -> tuple[np.ndarray, int]:
+    """Indices (below both lengths) of rows whose bytes differ, and how many rows old had."""
+    n_old = 0 if old is None else len(old)
+    n = min(n_old, len(new))
+    if n == 0:
+        return np.empty(0, dtype=np.int64), n_old
+    a = np.ascontiguousarray(old[:n]).reshape(n, -1).view(np.uint64)
+    b = np.ascontiguousarray(new[:n]).reshape(n, -1).view(np.uint64)
+    return np.nonzero(np.any(a != b, axis=1))[0], n_old
+
+
+def _edge_matrix(state: dict[str, Any]) -> np.ndarray:
+    """One float64 row per edge holding everything stored for it, for byte comparison."""
+    e = len(state["edges"])
+    return np.concatenate(
+        [
+            np.asarray(state["edges"], dtype=np.float64).reshape(e, 2),
+            np.asarray(state["experience"], dtype=np.float64).reshape(e, 2),
+            np.asarray(state["motors"], dtype=np.float64).reshape(e, 2 * int(state["motor_dim"])),
+        ],
+        axis=1,
+    )
+
+
+def save_state(
+    session: Session,
+    row: Map,
+    old: dict[str, Any] | None,
+    new: dict[str, Any],
+    *,
+    bump_version: bool = True,
+) -> None:
+    """Write ``new`` over the rows that hold ``old`` (None: no rows yet), touching only what
+    changed, and update the map row (version + 1 unless told otherwise)."""
+    nodes = np.asarray(new["nodes"], dtype=np.float64)
+    changed, n_old = _changed_rows(None if old is None else old["nodes"], nodes)
+    n_new = len(nodes)
+    if len(changed):
+        session.execute(
+            update(_NODES)
+            .where(_NODES.c.map_id == bindparam("b_map"), _NODES.c.idx == bindparam("b_idx"))
+            .values(prototype=bindparam("b_proto")),
+            [{"b_map": row.id, "b_idx": int(i), "b_proto": to_blob(nodes[i])} for i in changed],
+        )
+    if n_new > n_old:
+        session.execute(
+            insert(_NODES),
+            [
+                {"map_id": row.id, "idx": i, "prototype": to_blob(nodes[i])}
+                for i in range(n_old, n_new)
+            ],
+        )
+    elif n_new < n_old:
+        session.execute(delete(_NODES).where(_NODES.c.map_id == row.id, _NODES.c.idx >= n_new))
+
+    edges = _edge_matrix(new)
+    changed, e_old = _changed_rows(None if old is None else _edge_matrix(old), edges)
+    e_new = len(edges)
+    m = row.motor_dim
+
+    def values(i: int) -> dict[str, Any]:
+        r = edges[i]
+        return {
+            "source": int(r[0]),
+            "target": int(r[1]),
+            "exp_forward": float(r[2]),
+            "exp_backward": float(r[3]),
+            "motor_forward": to_blob(r[4 : 4 + m]),
+            "motor_backward": to_blob(r[4 + m : 4 + 2 * m]),
+        }
+
+    if len(changed):
+        cols = (
+            "source",
+            "target",
+            "exp_forward",
+            "exp_backward",
+            "motor_forward",
+            "motor_backward",
+        )
+        session.execute(
+            update(_EDGES)
+            .where(_EDGES.c.map_id == bindparam("b_map"), _EDGES.c.idx == bindparam("b_idx"))
+            .values({c: bindparam(f"b_{c}") for c in cols}),
+            [
+                {"b_map": row.id, "b_idx": int(i), **{f"b_{k}": v for k, v in values(i).items()}}
+                for i in changed
+            ],
+        )
+    if e_new > e_old:
+        session.execute(
+            insert(_EDGES),
+            [{"map_id": row.id, "idx": i, **values(i)} for i in range(e_old, e_new)],
+        )
+    elif e_new < e_old:
+        session.execute(delete(_EDGES).where(_EDGES.c.map_id == row.id, _EDGES.c.idx >= e_new))
+
+    experience = np.asarray(new["experience"], dtype=np.float64).reshape(e_new, 2)
+    previous_input = new["previous_input"]
+    row.params = dict(new["params"])
+    row.n_nodes = n_new
+    row.n_edges = int(np.count_nonzero(np.any(experience > 0, axis=1)))
+    row.n_steps = int(new["n_steps"])
+    row.state_version = int(new.get("version", 1))
+    row.error = float(new["error"])
+    row.input_change = float(new.get("input_change", 0.0))
+    row.n_changes = float(new.get("n_changes", 0.0))
+    row.previous_winner = int(new["previous_winner"])
+    row.previous_input = None if previous_input is None else to_blob(previous_input)
+    if bump_version:
+        row.version = row.version + 1
+    row.updated_at = utcnow()
+    session.flush()
+
+
+def read_map_state(factory: sessionmaker[Session], map_id: int) -> tuple[Map, dict[str, Any]]:
+    """The map row and its learner state, read in one snapshot-isolated transaction (so they are
+    of the same version even while a writer commits); or 404."""
+    with factory() as session:
+        if session.get_bind().dialect.name == "postgresql":
+            session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
+        row = get_map(session, map_id)
+        return row, load_state(session, row)
