@@ -1,0 +1,297 @@
+"""The compiled TGNG learning loop (numba). See :class:`tgng.learner.TGNG` for the maths.
+
+State lives in plain arrays owned by the estimator; :func:`learn` advances it over
+a batch and stops early, returning the number of rows it consumed, when an array
+is full (the estimator then grows the arrays and calls again). One call per row
+or one call per batch gives bit-identical results: all state is in the arrays.
+
+Arrays
+------
+W : (cap_nodes, d)       node prototypes (place-cell centres in sensor space)
+adj, adj_edge : (cap_nodes, max_degree)   per node: neighbour ids and edge ids
+degree : (cap_nodes,)    neighbours in use per node
+ends : (cap_edges, 2)    the two nodes [u, v] of each undirected edge ([-1, -1]: removed)
+exp : (cap_edges, 2)     experience exp_uv (traversals u -> v) and exp_vu
+mv : (cap_edges, 2, m)   mean motor vector of u -> v and of v -> u
+age : (cap_edges,)       steps since the edge last learned (GNG steps 4 and 8)
+counts : int64[2]        [n_nodes, edge slots used (removed edges included)]
+
+A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
+so the order of the learner's computations depends on the map alone.
+scalars : float64[3]     [epsilon, mean input change, number of changes] (the last two
+                         for theta="auto")
+prev : int64[2]          [previous winner (-1: none), n_steps]
+prev_x : (d,)            the previous input (needed by the trajectory mode)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Return codes (besides the number of rows consumed): why a call stopped early.
+FULL_NODES = 1
+FULL_EDGES = 2
+FULL_DEGREE = 3
+
+
+@numba.njit(cache=True, inline="always")
+def _dist(W, i, x):
+    s = 0.0
+    for k in range(x.shape[0]):
+        t = W[i, k] - x[k]
+        s += t * t
+    return math.sqrt(s)
+
+
+@numba.njit(cache=True)
+def nearest(W, n, x):
+    """Index and Euclidean distance of the node nearest to ``x`` among the first ``n``."""
+    best = -1
+    best_s = np.inf
+    d = x.shape[0]
+    for i in range(n):
+        s = 0.0
+        for k in range(d):
+            t = W[i, k] - x[k]
+            s += t * t
+        if s < best_s:
+            best_s = s
+            best = i
+    return best, math.sqrt(best_s)
+
+
+@numba.njit(cache=True, inline="always")
+def _find_edge(adj, adj_edge, degree, i, j):
+    for k in range(degree[i]):
+        if adj[i, k] == j:
+            return adj_edge[i, k]
+    return -1
+
+
+@numba.njit(cache=True)
+def _add_edge(counts, ends, adj, adj_edge, degree, i, j):
+    e = counts[1]
+    ends[e, 0] = i
+    ends[e, 1] = j
+    adj[i, degree[i]] = j
+    adj_edge[i, degree[i]] = e
+    degree[i] += 1
+    adj[j, degree[j]] = i
+    adj_edge[j, degree[j]] = e
+    degree[j] += 1
+    counts[1] = e + 1
+    return e
+
+
+@numba.njit(cache=True)
+def mam_update(exp, mv, e, side, motor, frac, beta_m):
+    """Moyenne adaptive modifiée (eq. 2) of edge ``e`` in direction ``side`` (0: u->v).
+
+    Below 1/beta_m updates it is the running mean of all motor vectors seen;
+    after that, an exponential moving average with rate beta_m * frac. Both
+    cases are the weighted mean (w * mv + frac * m) / (w + frac) with weight
+    w = min(exp, 1/beta_m), so the two branches join without a jump.
+    """
+    e_ij = exp[e, side]
+    if e_ij < 1.0 / beta_m:
+        # eq. 2, first case: mv <- (exp mv + m frac) / (exp + frac)
+        for k in range(motor.shape[0]):
+            mv[e, side, k] = (e_ij * mv[e, side, k] + motor[k] * frac) / (e_ij + frac)
+    else:
+        # eq. 2, second case: mv <- (mv + m beta_m frac) / (1 + beta_m frac)
+        for k in range(motor.shape[0]):
+            mv[e, side, k] = (mv[e, side, k] + motor[k] * beta_m * frac) / (1.0 + beta_m * frac)
+    # exp counts the update fractions received.
+    exp[e, side] = e_ij + frac
+
+
+@numba.njit(cache=True)
+def _update_directed(ends, exp, mv, age, e, src, motor, frac, beta_m):
+    side = 0 if ends[e, 0] == src else 1
+    mam_update(exp, mv, e, side, motor, frac, beta_m)
+    age[e] = 0.0  # GNG step 7: an edge that learned is young again
+
+
+@numba.njit(cache=True)
+def _remove_edge(ends, exp, adj, adj_edge, degree, e):
+    for side in range(2):
+        i = ends[e, side]
+        k = 0
+        while adj_edge[i, k] != e:
+            k += 1
+        for q in range(k, degree[i] - 1):  # shift, keeping creation order
+            adj[i, q] = adj[i, q + 1]
+            adj_edge[i, q] = adj_edge[i, q + 1]
+        degree[i] -= 1
+        adj[i, degree[i]] = -1
+        adj_edge[i, degree[i]] = -1
+    ends[e, 0] = -1
+    ends[e, 1] = -1
+    exp[e, 0] = 0.0
+    exp[e, 1] = 0.0
+
+
+@numba.njit(cache=True)
+def _age_edges(ends, exp, age, adj, adj_edge, degree, s1, max_age):
+    """GNG steps 4 and 8: age the winner's edges; remove those older than max_age."""
+    for k in range(degree[s1]):
+        age[adj_edge[s1, k]] += 1.0
+    k = 0
+    while k < degree[s1]:
+        e = adj_edge[s1, k]
+        if age[e] > max_age:
+            _remove_edge(ends, exp, adj, adj_edge, degree, e)
+        else:
+            k += 1
+
+
+@numba.njit(cache=True)
+def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
+          W, adj, adj_edge, degree, ends, exp, mv, age, counts, scalars, prev, prev_x,
+          cand, delta_d):
+    """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
+
+    ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
+    instead ``auto_kappa`` times the running mean of the change of sensory input
+    between consecutive readings (theta="auto"). Edges older than ``max_age``
+    steps are removed (inf: never). ``cand``/``delta_d`` are scratch buffers of
+    length max_degree + 2.
+    """
+    n_rows = X.shape[0]
+    cap_nodes = W.shape[0]
+    t = start
+    while t < n_rows:
+        x = X[t]
+        n = counts[0]
+        first = n == 0
+        reset = R[t] or prev[0] < 0
+        # Room check up front so that a row is applied whole or not at all:
+        # a row adds at most one node and two edges touching at most two nodes.
+        if n >= cap_nodes:
+            return t - start, FULL_NODES
+        if counts[1] + 2 > ends.shape[0]:
+            return t - start, FULL_EDGES
+        if first:
+            # Step 1 (changed): the map starts with one node at the first input.
+            for k in range(x.shape[0]):
+                W[0, k] = x[k]
+            counts[0] = 1
+            prev[0] = 0
+            prev[1] += 1
+            for k in range(x.shape[0]):
+                prev_x[k] = x[k]
+            t += 1
+            continue
+        # Step 3, first winner: the node nearest to the current input.
+        s1, d = nearest(W, n, x)
+        s2 = prev[0]  # Step 3, second winner: the previous iteration's nearest node.
+        if degree[s1] + 2 > adj.shape[1] or (s2 >= 0 and degree[s2] + 2 > adj.shape[1]):
+            return t - start, FULL_DEGREE
+        # theta="auto": the threshold follows the mean change of input per step.
+        th = theta
+        if auto_kappa > 0.0 and not reset:
+            step = 0.0
+            for k in range(x.shape[0]):
+                u = x[k] - prev_x[k]
+                step += u * u
+            scalars[2] += 1.0  # running mean over all steps within episodes
+            scalars[1] += (math.sqrt(step) - scalars[1]) / scalars[2]
+        if auto_kappa > 0.0:
+            th = auto_kappa * scalars[1]
+        # eq. 1: eps <- eps + delta (d - eps)
+        scalars[0] += delta * (d - scalars[0])
+        if th > 0.0 and scalars[0] > th:
+            # Insertion: a node at the current input, connected to the nearest node.
+            r = n
+            for k in range(x.shape[0]):
+                W[r, k] = x[k]
+            counts[0] = n + 1
+            _add_edge(counts, ends, adj, adj_edge, degree, r, s1)
+            s1 = r
+            d = 0.0
+            scalars[0] = 0.0  # the error is spent on the new node
+        if not reset:
+            _age_edges(ends, exp, age, adj, adj_edge, degree, s1, max_age)
+        if not reset and s1 != s2:
+            motor = M[t]
+            if not trajectory:
+                # Step 7 (changed): strengthen the edge previous winner -> winner.
+                e = _find_edge(adj, adj_edge, degree, s2, s1)
+                if e < 0:
+                    e = _add_edge(counts, ends, adj, adj_edge, degree, s2, s1)
+                _update_directed(ends, exp, mv, age, e, s2, motor, 1.0, beta_m)
+            else:
+                _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge,
+                                      degree, ends, exp, mv, age, counts, cand, delta_d)
+        prev[0] = s1
+        prev[1] += 1
+        for k in range(x.shape[0]):
+            prev_x[k] = x[k]
+        t += 1
+    return t - start, 0
+
+
+@numba.njit(cache=True)
+def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, degree,
+                          ends, exp, mv, age, counts, cand, delta_d):
+    """Update all edges from nodes the robot left to nodes it approached.
+
+    Candidates are the winner s1, its neighbours, and the previous winner s2.
+    Node n's change of distance is Delta_n = |x_t - w_n| - |x_{t-1} - w_n|: it was
+    left (activity decreased) if Delta_n > 0 and approached if Delta_n < 0. Each
+    edge a -> b with a left and b approached gets the share
+    frac_ab = Delta_a (-Delta_b) / sum of such products, the winner pair s2 -> s1
+    included (its edge is created if missing). If no pair has a positive share
+    the winner edge gets the full update.
+    """
+    nc = 0
+    cand[nc] = s1
+    nc += 1
+    for k in range(degree[s1]):
+        cand[nc] = adj[s1, k]
+        nc += 1
+    has_s2 = False
+    for k in range(nc):
+        if cand[k] == s2:
+            has_s2 = True
+    if not has_s2:
+        cand[nc] = s2
+        nc += 1
+    for k in range(nc):
+        delta_d[k] = _dist(W, cand[k], x) - _dist(W, cand[k], prev_x)
+    # Total weight over existing edges a-b (a left, b approached) and the winner pair.
+    total = 0.0
+    for ia in range(nc):
+        if delta_d[ia] <= 0.0:
+            continue
+        a = cand[ia]
+        for ib in range(nc):
+            if delta_d[ib] >= 0.0:
+                continue
+            b = cand[ib]
+            if (a == s2 and b == s1) or _find_edge(adj, adj_edge, degree, a, b) >= 0:
+                total += delta_d[ia] * -delta_d[ib]
+    if total <= 0.0:
+        e = _find_edge(adj, adj_edge, degree, s2, s1)
+        if e < 0:
+            e = _add_edge(counts, ends, adj, adj_edge, degree, s2, s1)
+        _update_directed(ends, exp, mv, age, e, s2, motor, 1.0, beta_m)
+        return
+    for ia in range(nc):
+        if delta_d[ia] <= 0.0:
+            continue
+        a = cand[ia]
+        for ib in range(nc):
+            if delta_d[ib] >= 0.0:
+                continue
+            b = cand[ib]
+            e = _find_edge(adj, adj_edge, degree, a, b)
+            if e < 0:
+                if not (a == s2 and b == s1):
+                    continue
+                e = _add_edge(counts, ends, adj, adj_edge, degree, a, b)
+            frac = delta_d[ia] * -delta_d[ib] / total
+            _update_directed(ends, exp, mv, age, e, a, motor, frac, beta_m)

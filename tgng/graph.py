@@ -1,0 +1,103 @@
+"""The learned map as an immutable graph: where the planner and the service read it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+__all__ = ["SensorimotorGraph"]
+
+
+@dataclass(frozen=True, eq=False)
+class SensorimotorGraph:
+    """Traversable directed edges of a TGNG map in compressed sparse row form.
+
+    Attributes
+    ----------
+    nodes : ndarray, shape (N, d)
+        Node prototypes.
+    indptr : ndarray of int64, shape (N + 1,)
+        Out-edges of node ``i`` are positions ``indptr[i]:indptr[i + 1]``.
+    indices : ndarray of int64, shape (nnz,)
+        Target node of each out-edge.
+    motor : ndarray, shape (nnz, m)
+        Mean motor vector of each out-edge.
+    experience : ndarray, shape (nnz,)
+        Its experience; always > 0 (an edge is traversable only where it was
+        experienced in that direction).
+
+    Arrays are read-only, so one graph can be shared by many threads.
+    """
+
+    nodes: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    motor: np.ndarray
+    experience: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("nodes", "indptr", "indices", "motor", "experience"):
+            getattr(self, name).setflags(write=False)
+
+    @classmethod
+    def from_edges(cls, nodes, edges, experience, motors) -> SensorimotorGraph:
+        """Build from a learner's undirected edge table.
+
+        Parameters
+        ----------
+        nodes : (N, d); edges : (E, 2) ``[u, v]``; experience : (E, 2)
+            ``[exp_uv, exp_vu]``; motors : (E, 2, m) ``[mv_uv, mv_vu]``.
+        """
+        nodes = np.array(nodes, dtype=np.float64)
+        edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        experience = np.asarray(experience, dtype=np.float64).reshape(-1, 2)
+        motors = np.asarray(motors, dtype=np.float64)
+        m = motors.shape[-1] if motors.ndim == 3 else 0
+        src = np.concatenate([edges[:, 0], edges[:, 1]])
+        dst = np.concatenate([edges[:, 1], edges[:, 0]])
+        exp = np.concatenate([experience[:, 0], experience[:, 1]])
+        mv = (np.concatenate([motors[:, 0], motors[:, 1]]) if m
+              else np.zeros((0, 2)))
+        keep = exp > 0
+        src, dst, exp, mv = src[keep], dst[keep], exp[keep], mv[keep]
+        order = np.lexsort((dst, src))  # by source, then target: deterministic rows
+        src, dst, exp, mv = src[order], dst[order], exp[order], mv[order]
+        indptr = np.zeros(len(nodes) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(src, minlength=len(nodes)), out=indptr[1:])
+        return cls(nodes=nodes, indptr=indptr, indices=dst.copy(), motor=mv.copy(),
+                   experience=exp.copy())
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> SensorimotorGraph:
+        """Build from :meth:`tgng.learner.TGNG.get_state` output."""
+        E = len(state["edges"])
+        m = int(state["motor_dim"])
+        motors = np.asarray(state["motors"], dtype=np.float64).reshape(E, 2, m)
+        return cls.from_edges(state["nodes"], state["edges"], state["experience"], motors)
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes."""
+        return len(self.nodes)
+
+    @property
+    def sources(self) -> np.ndarray:
+        """Source node of each out-edge, shape (nnz,)."""
+        return np.repeat(np.arange(self.n_nodes), np.diff(self.indptr))
+
+    def out_edges(self, i: int) -> slice:
+        """The positions of node ``i``'s out-edges in ``indices``/``motor``."""
+        return slice(int(self.indptr[i]), int(self.indptr[i + 1]))
+
+    def to_networkx(self) -> nx.DiGraph:
+        """A ``networkx.DiGraph``: node attribute ``prototype``; edge ``motor``, ``experience``."""
+        g = nx.DiGraph()
+        for i, w in enumerate(self.nodes):
+            g.add_node(i, prototype=w.tolist())
+        for s, t, mv, e in zip(self.sources, self.indices, self.motor, self.experience,
+                               strict=True):
+            g.add_edge(int(s), int(t), motor=mv.tolist(), experience=float(e))
+        return g

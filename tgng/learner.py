@@ -1,0 +1,477 @@
+"""The time-growing neural gas (TGNG) learner, section II-B of the paper."""
+
+from __future__ import annotations
+
+import math
+from numbers import Real
+from typing import Any
+
+import numpy as np
+
+from tgng import _tgng_kernel as _k
+from tgng.graph import SensorimotorGraph
+
+__all__ = ["TGNG", "ASSOCIATIONS"]
+
+#: Association modes: the winner edge only, or all trajectory edges.
+ASSOCIATIONS = ("winner", "trajectory")
+
+_STATE_VERSION = 1
+
+
+class TGNG:
+    r"""Time-growing neural gas: a sensorimotor map learned from a stream.
+
+    Place-cell nodes grow where the sensed input is new; nodes that win one after
+    the other are linked, so edges follow sensorimotor rather than sensory
+    proximity (even across teleporters), and each edge keeps the average motor
+    vector used to traverse it.
+
+    Parameters
+    ----------
+    theta : float or "auto", default 0.4
+        :math:`\theta_\epsilon`, the insertion threshold on the global error, in
+        sensor units. The paper uses .4 for (x, y) and 5 for distance sensors.
+        ``"auto"`` sets it online to ``auto_factor`` times the running mean of
+        the change of input between consecutive readings (the paper's first open
+        challenge).
+    delta : float, default 0.1
+        :math:`\delta`, the leak of the low-pass filter on the error (eq. 1), in
+        (0, 1].
+    beta_m : float, default 0.05
+        :math:`\beta_m`, the learning rate of the motor vectors (eq. 2), in (0, 1]:
+        an edge averages its first ``1 / beta_m`` traversals exactly, then keeps a
+        moving average with rate ``beta_m``.
+    association : {"winner", "trajectory"}, default "winner"
+        Which edges learn each step: the edge from the previous winner to the
+        winner only (``frac`` = 1; the paper's best setting), or all edges from
+        nodes the robot left to nodes it approached, the update fraction shared by
+        their change of activity.
+    max_age : int or None, default 100
+        :math:`a_{max}` of GNG steps 4 and 8: every step, the edges of the first
+        winner age by one and an edge that learns is reset to age 0; edges older
+        than ``max_age`` are removed. This forgets the long edges laid while the
+        map was sparse, which no single motor vector can follow once nodes have
+        grown between their ends. None keeps every edge forever.
+    auto_factor : float, default 0.8
+        With ``theta="auto"``: threshold per unit of mean input change.
+
+    Attributes
+    ----------
+    nodes_ : ndarray, shape (n_nodes, d)
+        Node prototypes (place-cell centres), in insertion order.
+    edges_ : ndarray of int64, shape (n_all_edges, 2)
+        The two nodes ``[u, v]`` of every edge, in creation order.
+    experience_ : ndarray, shape (n_all_edges, 2)
+        :math:`exp_{uv}` and :math:`exp_{vu}`: update fractions received per direction.
+        An edge is traversable in a direction only where its experience is > 0.
+    motors_ : ndarray, shape (n_all_edges, 2, m)
+        Mean motor vector :math:`mv_{uv}` and :math:`mv_{vu}` per direction.
+    age_ : ndarray, shape (n_all_edges,)
+        Steps since each edge last learned (GNG edge age).
+    error_ : float
+        :math:`\epsilon`, the global error (eq. 1).
+    previous_winner_ : int
+        The node nearest to the last input (-1 before any input or after a reset
+        row has not yet been seen).
+    n_steps_ : int
+        Readings learned so far.
+    n_nodes_, n_edges_ : int
+        Node count, and count of edges with experience in at least one direction.
+
+    Notes
+    -----
+    One learning step on input :math:`x_t` and the motor vector :math:`mv` that
+    led to it:
+
+    1. First winner :math:`s_1` = node nearest to :math:`x_t` (Euclidean); second
+       winner :math:`s_2` = the previous step's first winner.
+    2. eq. 1: :math:`\epsilon \leftarrow \epsilon + \delta (d - \epsilon)`, with
+       :math:`d = \|x_t - w_{s_1}\|`.
+    3. If :math:`\epsilon > \theta_\epsilon`: insert a node at :math:`x_t`, connect
+       it to :math:`s_1`, make it the first winner, and set :math:`\epsilon = 0`
+       (the paper does not say what happens to :math:`\epsilon`; without a reset
+       the filter would stay above threshold and insert a chain of nodes one step
+       apart).
+    4. Unless the step starts an episode: eq. 2 (moyenne adaptive modifiée) on
+       edge :math:`s_2 \to s_1` with frac = 1 (``"winner"``), or on every edge
+       from a left to an approached node (``"trajectory"``, see
+       ``_tgng_kernel._associate_trajectory``).
+
+    eq. 2 as printed divides the second case by :math:`exp_{ij} + \beta_m frac`,
+    which would shrink every well-travelled motor vector towards zero; we use
+    :math:`1 + \beta_m frac`, the weighted mean that continues the first case
+    at :math:`exp_{ij} = 1/\beta_m` (a test checks the continuity).
+
+    Of Fritzke's GNG (Fig. 1) TGNG keeps the winner search (step 3, with the
+    temporal second winner), the error-driven insertion (steps 5 and 9, with one
+    global low-pass error and insertion at the input instead of a local error
+    per node and insertion between nodes), and the Hebbian edge of step 7 (now
+    directed, with experience and a motor vector). It drops step 1 (random
+    initial nodes would sit in walls: the first input becomes the first node),
+    step 6 (moving the winner and its neighbours would drag nodes across
+    teleporters along their temporal edges and invalidate stored motor vectors),
+    and step 10 (there are no local errors to decay). It keeps edge ageing
+    (steps 4 and 8, ``max_age``) but not the removal of nodes left without
+    edges: a place cell stays and is linked again when next visited.
+
+    The learner has no randomness of its own: the same stream gives the same map.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> X = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.5, 0.0]])
+    >>> M = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.0], [0.5, 0.0]])
+    >>> model = TGNG(theta=0.1, delta=1.0).partial_fit(X, M)
+    >>> model.n_nodes_, model.n_edges_
+    (4, 3)
+    """
+
+    def __init__(
+        self,
+        *,
+        theta: float | str = 0.4,
+        delta: float = 0.1,
+        beta_m: float = 0.05,
+        association: str = "winner",
+        max_age: int | None = 100,
+        auto_factor: float = 0.8,
+    ) -> None:
+        self.theta = theta
+        self.delta = delta
+        self.beta_m = beta_m
+        self.association = association
+        self.max_age = max_age
+        self.auto_factor = auto_factor
+
+    # ---------------------------------------------------------------- params
+    def get_params(self) -> dict[str, Any]:
+        """The constructor parameters as a dict."""
+        return {
+            "theta": self.theta,
+            "delta": self.delta,
+            "beta_m": self.beta_m,
+            "association": self.association,
+            "max_age": self.max_age,
+            "auto_factor": self.auto_factor,
+        }
+
+    def set_params(self, **params: Any) -> TGNG:
+        """Set constructor parameters; unknown names raise ValueError."""
+        valid = self.get_params()
+        for key, value in params.items():
+            if key not in valid:
+                raise ValueError(f"unknown TGNG parameter {key!r}; valid: {sorted(valid)}")
+            setattr(self, key, value)
+        return self
+
+    def _validate_params(self) -> None:
+        if isinstance(self.theta, str):
+            if self.theta != "auto":
+                raise ValueError(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
+        elif not (isinstance(self.theta, Real) and math.isfinite(self.theta) and self.theta > 0):
+            raise ValueError(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
+        for name in ("delta", "beta_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, Real) and 0 < v <= 1):
+                raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+        if self.association not in ASSOCIATIONS:
+            raise ValueError(f"association must be one of {ASSOCIATIONS}, got {self.association!r}")
+        age = self.max_age
+        valid_age = isinstance(age, int) and not isinstance(age, bool) and age >= 1
+        if age is not None and not valid_age:
+            raise ValueError(f"max_age must be an integer >= 1 or None, got {self.max_age!r}")
+        if not (isinstance(self.auto_factor, Real) and math.isfinite(self.auto_factor)
+                and self.auto_factor > 0):
+            raise ValueError(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
+
+    # --------------------------------------------------------------- learning
+    def partial_fit(self, sensors, motors, resets=None) -> TGNG:
+        """Learn from a batch of consecutive readings.
+
+        Parameters
+        ----------
+        sensors : array_like, shape (n, d)
+            Readings, in time order.
+        motors : array_like, shape (n, m)
+            ``motors[t]`` is the motor vector executed to arrive at ``sensors[t]``.
+            Rows where an episode starts are not used (pass zeros).
+        resets : array_like of bool, shape (n,), optional
+            True where a new episode starts: no edge is learned from the previous
+            reading to this one. Default: no resets (the stream continues the
+            previous batch).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            On invalid parameters, wrong shapes, dimensions that differ from
+            earlier batches, or non-finite values.
+
+        Learning N rows in one call or in any split into several calls gives the
+        identical map.
+        """
+        self._validate_params()
+        X = np.ascontiguousarray(sensors, dtype=np.float64)
+        M = np.ascontiguousarray(motors, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] < 1:
+            raise ValueError(f"sensors must be a 2-D array (n, d), got shape {X.shape}")
+        if M.ndim != 2 or M.shape[0] != X.shape[0] or M.shape[1] < 1:
+            raise ValueError(
+                f"motors must be a 2-D array with one row per reading ({X.shape[0]}), "
+                f"got shape {M.shape}"
+            )
+        R = (np.zeros(X.shape[0], dtype=np.bool_) if resets is None
+             else np.ascontiguousarray(resets, dtype=np.bool_))
+        if R.shape != (X.shape[0],):
+            raise ValueError(f"resets must have shape ({X.shape[0]},), got {R.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("sensors contain NaN or infinity")
+        if not np.all(np.isfinite(M)):
+            raise ValueError("motors contain NaN or infinity")
+        if not hasattr(self, "_W"):
+            self._allocate(X.shape[1], M.shape[1])
+        elif X.shape[1] != self._W.shape[1] or M.shape[1] != self._mv.shape[2]:
+            raise ValueError(
+                f"this map has sensor dimension {self._W.shape[1]} and motor dimension "
+                f"{self._mv.shape[2]}, got {X.shape[1]} and {M.shape[1]}"
+            )
+        theta = 0.0 if self.theta == "auto" else float(self.theta)
+        kappa = float(self.auto_factor) if self.theta == "auto" else 0.0
+        max_age = math.inf if self.max_age is None else float(self.max_age)
+        start = 0
+        while start < X.shape[0]:
+            done, code = _k.learn(
+                X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
+                self.association == "trajectory", max_age,
+                self._W, self._adj, self._adj_edge, self._degree, self._ends, self._exp,
+                self._mv, self._age, self._counts, self._scalars, self._prev, self._prev_x,
+                self._cand, self._delta_d,
+            )
+            start += done
+            if code:
+                self._grow(code)
+        return self
+
+    # ------------------------------------------------------------ storage
+    def _allocate(self, d: int, m: int, nodes: int = 256, degree: int = 16) -> None:
+        self._W = np.zeros((nodes, d))
+        self._adj = np.full((nodes, degree), -1, dtype=np.int64)
+        self._adj_edge = np.full((nodes, degree), -1, dtype=np.int64)
+        self._degree = np.zeros(nodes, dtype=np.int64)
+        self._ends = np.zeros((4 * nodes, 2), dtype=np.int64)
+        self._exp = np.zeros((4 * nodes, 2))
+        self._mv = np.zeros((4 * nodes, 2, m))
+        self._age = np.zeros(4 * nodes)
+        self._counts = np.zeros(2, dtype=np.int64)
+        self._scalars = np.zeros(3)
+        self._prev = np.array([-1, 0], dtype=np.int64)
+        self._prev_x = np.zeros(d)
+        self._scratch(degree)
+
+    def _scratch(self, degree: int) -> None:
+        self._cand = np.zeros(degree + 2, dtype=np.int64)
+        self._delta_d = np.zeros(degree + 2)
+
+    def _grow(self, code: int) -> None:
+        def bigger(a: np.ndarray, n: int, axis: int = 0, fill: float = 0) -> np.ndarray:
+            shape = list(a.shape)
+            shape[axis] = n
+            out = np.full(shape, fill, dtype=a.dtype)
+            out[tuple(slice(0, s) for s in a.shape)] = a
+            return out
+
+        if code == _k.FULL_NODES:
+            n = 2 * self._W.shape[0]
+            self._W = bigger(self._W, n)
+            self._adj = bigger(self._adj, n, fill=-1)
+            self._adj_edge = bigger(self._adj_edge, n, fill=-1)
+            self._degree = bigger(self._degree, n)
+        elif code == _k.FULL_EDGES:
+            self._compact_edges()
+            if self._counts[1] > self._ends.shape[0] // 2:
+                n = 2 * self._ends.shape[0]
+                self._ends = bigger(self._ends, n)
+                self._exp = bigger(self._exp, n)
+                self._mv = bigger(self._mv, n)
+                self._age = bigger(self._age, n)
+        elif code == _k.FULL_DEGREE:
+            n = 2 * self._adj.shape[1]
+            self._adj = bigger(self._adj, n, axis=1, fill=-1)
+            self._adj_edge = bigger(self._adj_edge, n, axis=1, fill=-1)
+            self._scratch(n)
+
+    def _compact_edges(self) -> None:
+        """Drop the slots of removed edges, keeping the order of the others."""
+        used = self._counts[1]
+        alive = self._ends[:used, 0] >= 0
+        new_id = np.cumsum(alive) - 1
+        kept = int(alive.sum())
+        for a in (self._ends, self._exp, self._mv, self._age):
+            a[:kept] = a[:used][alive]
+            a[kept:used] = 0
+        linked = self._adj_edge >= 0
+        self._adj_edge[linked] = new_id[self._adj_edge[linked]]
+        self._counts[1] = kept
+
+    def _alive(self) -> np.ndarray:
+        return self._ends[: self._counts[1], 0] >= 0
+
+    # ------------------------------------------------------- learned state
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "_W"):
+            raise AttributeError("this TGNG has not learned anything yet; call partial_fit first")
+
+    @property
+    def nodes_(self) -> np.ndarray:
+        self._check_fitted()
+        return self._W[: self._counts[0]]
+
+    @property
+    def edges_(self) -> np.ndarray:
+        self._check_fitted()
+        return self._ends[: self._counts[1]][self._alive()]
+
+    @property
+    def experience_(self) -> np.ndarray:
+        self._check_fitted()
+        return self._exp[: self._counts[1]][self._alive()]
+
+    @property
+    def motors_(self) -> np.ndarray:
+        self._check_fitted()
+        return self._mv[: self._counts[1]][self._alive()]
+
+    @property
+    def age_(self) -> np.ndarray:
+        self._check_fitted()
+        return self._age[: self._counts[1]][self._alive()]
+
+    @property
+    def error_(self) -> float:
+        self._check_fitted()
+        return float(self._scalars[0])
+
+    @property
+    def previous_winner_(self) -> int:
+        self._check_fitted()
+        return int(self._prev[0])
+
+    @property
+    def n_steps_(self) -> int:
+        return int(self._prev[1]) if hasattr(self, "_W") else 0
+
+    @property
+    def n_nodes_(self) -> int:
+        return int(self._counts[0]) if hasattr(self, "_W") else 0
+
+    @property
+    def n_edges_(self) -> int:
+        if not hasattr(self, "_W"):
+            return 0
+        return int(np.count_nonzero(self.experience_.sum(axis=1) > 0))
+
+    def graph(self) -> SensorimotorGraph:
+        """The learned map as an immutable graph of traversable directed edges."""
+        self._check_fitted()
+        return SensorimotorGraph.from_edges(self.nodes_, self.edges_, self.experience_,
+                                            self.motors_)
+
+    # ------------------------------------------------------ export / restore
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue learning bit-for-bit, as plain values.
+
+        Returns
+        -------
+        dict
+            ``version``, ``params``, ``nodes`` (N, d), ``edges`` (E, 2) int64,
+            ``experience`` (E, 2), ``motors`` (E, 2, m), ``motor_dim``, ``age`` (E,), ``error``,
+            ``previous_winner``, ``previous_input`` (d,) or None, ``n_steps``,
+            ``input_change`` and ``n_changes`` (the running mean behind
+            ``theta="auto"``). Arrays are copies.
+        """
+        self._check_fitted()
+        return {
+            "version": _STATE_VERSION,
+            "params": self.get_params(),
+            "nodes": self.nodes_.copy(),
+            "edges": self.edges_.copy(),
+            "experience": self.experience_.copy(),
+            "motors": self.motors_.copy(),
+            "motor_dim": int(self._mv.shape[2]),
+            "age": self.age_.copy(),
+            "error": float(self._scalars[0]),
+            "previous_winner": int(self._prev[0]),
+            "previous_input": self._prev_x.copy() if self._counts[0] else None,
+            "n_steps": int(self._prev[1]),
+            "input_change": float(self._scalars[1]),
+            "n_changes": float(self._scalars[2]),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> TGNG:
+        """Rebuild a learner from :meth:`get_state` output (lists are accepted too).
+
+        Raises
+        ------
+        ValueError
+            If the state is inconsistent (shapes, edge ends, winner out of range).
+        """
+        if state.get("version", _STATE_VERSION) != _STATE_VERSION:
+            raise ValueError(f"unsupported TGNG state version {state.get('version')!r}")
+        model = cls(**state["params"])
+        model._validate_params()
+        nodes = np.asarray(state["nodes"], dtype=np.float64)
+        motors = np.asarray(state["motors"], dtype=np.float64)
+        edges = np.asarray(state["edges"], dtype=np.int64).reshape(-1, 2)
+        experience = np.asarray(state["experience"], dtype=np.float64).reshape(-1, 2)
+        if nodes.ndim != 2 or nodes.shape[0] < 1:
+            raise ValueError("state nodes must be a non-empty (N, d) array")
+        N, d = nodes.shape
+        E = edges.shape[0]
+        m = int(state["motor_dim"])
+        if m < 1 or motors.size != E * 2 * m or experience.shape[0] != E:
+            raise ValueError("state edges, experience and motors disagree in length")
+        if E and (edges.min() < 0 or edges.max() >= N or np.any(edges[:, 0] == edges[:, 1])):
+            raise ValueError("state edges refer to missing nodes or loop on one node")
+        prev = int(state["previous_winner"])
+        if not -1 <= prev < N:
+            raise ValueError("state previous_winner is not a node")
+        motors = motors.reshape(E, 2, m)
+        degree = np.bincount(edges.ravel(), minlength=N) if E else np.zeros(N, dtype=np.int64)
+        max_deg = max(16, 1 << int(degree.max() + 2).bit_length())
+        model._allocate(d, m, nodes=max(256, 2 * N), degree=max_deg)
+        cap_e = max(4 * model._W.shape[0], 2 * E)
+        model._ends = np.zeros((cap_e, 2), dtype=np.int64)
+        model._exp = np.zeros((cap_e, 2))
+        model._mv = np.zeros((cap_e, 2, m))
+        model._age = np.zeros(cap_e)
+        age = np.asarray(state["age"], dtype=np.float64).reshape(-1)
+        if age.shape != (E,):
+            raise ValueError("state age and edges disagree in length")
+        model._age[:E] = age
+        model._W[:N] = nodes
+        model._ends[:E] = edges
+        model._exp[:E] = experience
+        model._mv[:E] = motors
+        for e, (u, v) in enumerate(edges):
+            model._adj[u, model._degree[u]] = v
+            model._adj_edge[u, model._degree[u]] = e
+            model._degree[u] += 1
+            model._adj[v, model._degree[v]] = u
+            model._adj_edge[v, model._degree[v]] = e
+            model._degree[v] += 1
+        model._counts[:] = (N, E)
+        model._scalars[:] = (float(state["error"]), float(state.get("input_change", 0.0)),
+                             float(state.get("n_changes", 0.0)))
+        model._prev[:] = (prev, int(state["n_steps"]))
+        if state.get("previous_input") is not None:
+            model._prev_x[:] = np.asarray(state["previous_input"], dtype=np.float64)
+        return model
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"TGNG({args})"

@@ -1,0 +1,370 @@
+r"""Goal-directed activity propagation (eq. 3) and plans on a sensorimotor graph.
+
+The activation of node :math:`i` toward a goal obeys eq. 3,
+
+.. math:: a_i \leftarrow a_i + \beta_a \left(\max\{a_i(g),\ \max_{j:\,exp_{ij}>0}
+          \gamma_{ij} a_j - e\} - a_i\right),
+
+with goal significance :math:`a_i(g)` (1 at the goal, 0 elsewhere), propagation
+factor :math:`\gamma_{ij}` (:math:`\gamma` lowered by direction penalties, section
+III-D) and a fixed effort :math:`e` per traversal (0 by default). Its fixed point
+is :math:`a_i = \max_{\text{paths } i \to g} \prod \gamma_{ij}` when :math:`e = 0`:
+a shortest-path problem on weights :math:`-\log \gamma_{ij}`, solved exactly by
+Dijkstra (:func:`goal_activation`). :func:`propagate_activity` iterates eq. 3 as
+written, for reference and tests.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from itertools import count
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from tgng.graph import SensorimotorGraph
+
+__all__ = [
+    "GAMMA",
+    "Constraints",
+    "NoPath",
+    "NodeNotFound",
+    "Plan",
+    "propagation_factors",
+    "goal_activation",
+    "propagate_activity",
+    "plan",
+    "parse_direction",
+    "reachable_from",
+]
+
+#: Default :math:`\gamma`, the activity kept per traversed edge.
+GAMMA = 0.9
+
+_AXIS_NAMES = {"x": 0, "y": 1}
+_DIRECTION = re.compile(r"^([+-])(x|y|\d+)$")
+
+
+class NoPath(Exception):
+    """The goal cannot be reached from the start.
+
+    Attributes
+    ----------
+    reason : {"map", "constraints"}
+        ``"map"`` if the learned map itself has no path, ``"constraints"`` if a
+        path exists but the constraints (penalties of 1, avoided nodes, effort)
+        cut every one.
+    """
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class NodeNotFound(ValueError):
+    """A node id that is not in the graph."""
+
+
+def parse_direction(key: str, motor_dim: int) -> tuple[int, int]:
+    """``"+x"`` -> (0, +1), ``"-y"`` -> (1, -1), ``"+2"`` -> (2, +1).
+
+    Raises
+    ------
+    ValueError
+        If the key is malformed or names an axis beyond ``motor_dim``.
+    """
+    m = _DIRECTION.match(key)
+    if not m:
+        raise ValueError(f"direction {key!r} must be '+x', '-x', '+y', '-y' or '+k'/'-k'")
+    axis = _AXIS_NAMES.get(m.group(2))
+    if axis is None:
+        axis = int(m.group(2))
+    if axis >= motor_dim:
+        raise ValueError(f"direction {key!r} names axis {axis}, but motors have {motor_dim}")
+    return axis, (1 if m.group(1) == "+" else -1)
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Per-query constraints; they change the plan, never the map.
+
+    Parameters
+    ----------
+    direction_penalties : mapping of str to float
+        Penalty :math:`p_k \\in [0, 1]` per direction (``"+x"``, ``"-y"``,
+        ``"+2"``, ...). An edge whose motor vector has share :math:`s_k` of its
+        movement in direction :math:`k` (share of the L1 norm) propagates
+        :math:`\\gamma (1 - \\sum_k p_k s_k)` instead of :math:`\\gamma`: with 70% in
+        +x and a .25 penalty, :math:`\\gamma ((1 - .25) .7 + .3) = .825 \\gamma`.
+    avoid_nodes : iterable of int
+        Nodes a plan may not enter (their activation is 0).
+    effort : float
+        Fixed activity :math:`e \\ge 0` lost per traversal (eq. 3 with effort).
+    """
+
+    direction_penalties: Mapping[str, float] = field(default_factory=dict)
+    avoid_nodes: frozenset[int] = frozenset()
+    effort: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "direction_penalties", dict(self.direction_penalties))
+        object.__setattr__(self, "avoid_nodes", frozenset(int(n) for n in self.avoid_nodes))
+        for key, p in self.direction_penalties.items():
+            if not (isinstance(p, int | float) and 0.0 <= p <= 1.0):
+                raise ValueError(f"penalty for {key!r} must be in [0, 1], got {p!r}")
+        if not (math.isfinite(self.effort) and self.effort >= 0):
+            raise ValueError(f"effort must be a finite number >= 0, got {self.effort!r}")
+
+    @property
+    def is_empty(self) -> bool:
+        """True if these constraints change nothing."""
+        penalised = any(self.direction_penalties.values())
+        return not penalised and not self.avoid_nodes and not self.effort
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A plan from a start node to a goal node.
+
+    Attributes
+    ----------
+    nodes : list of int
+        The node path, start first, goal last.
+    motors : ndarray, shape (hops, m)
+        The motor vector of each traversed edge.
+    activation : float
+        The start's activation toward the goal (fixed point of eq. 3).
+    cost : float
+        ``-log(activation)``: with no effort, the sum of :math:`-\\log \\gamma_{ij}`.
+    length : float
+        Sum of the motor vectors' norms.
+    """
+
+    nodes: list[int]
+    motors: np.ndarray
+    activation: float
+    cost: float
+    length: float
+
+    @property
+    def hops(self) -> int:
+        """Number of traversed edges."""
+        return len(self.nodes) - 1
+
+
+def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | None = None,
+                        *, gamma: float = GAMMA) -> np.ndarray:
+    r"""The factor :math:`\gamma_{ij}` of every out-edge of ``graph``, shape (nnz,).
+
+    :math:`\gamma_{ij} = \gamma (1 - \sum_k p_k s_{ij,k})`, where
+    :math:`s_{ij,k} = \max(\pm mv_{ij,a}, 0) / \|mv_{ij}\|_1` is the share of edge
+    :math:`ij`'s movement in penalised direction :math:`k` = (axis :math:`a`, sign).
+    Edges into avoided nodes get 0.
+
+    Raises
+    ------
+    ValueError
+        If ``gamma`` is not in (0, 1) or a direction is malformed.
+    """
+    # gamma < 1 keeps activation strictly decreasing away from the goal, so that
+    # following it can never loop (gamma = 1 would make every node equally good).
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma!r}")
+    factor = np.full(len(graph.indices), float(gamma))
+    if constraints is None:
+        return factor
+    motor_dim = graph.motor.shape[1]
+    if constraints.direction_penalties:
+        l1 = np.abs(graph.motor).sum(axis=1)
+        safe = np.where(l1 > 0, l1, 1.0)
+        loss = np.zeros(len(factor))
+        for key, p in constraints.direction_penalties.items():
+            axis, sign = parse_direction(key, motor_dim)
+            share = np.maximum(sign * graph.motor[:, axis], 0.0) / safe
+            loss += p * share
+        # section III-D: gamma * ((1 - p) s + (1 - s)) = gamma (1 - p s)
+        factor *= np.clip(1.0 - loss, 0.0, 1.0)
+    if constraints.avoid_nodes:
+        avoid = np.zeros(graph.n_nodes, dtype=bool)
+        avoid[[n for n in constraints.avoid_nodes if 0 <= n < graph.n_nodes]] = True
+        factor[avoid[graph.indices]] = 0.0
+    return factor
+
+
+def _check_node(graph: SensorimotorGraph, node: int, what: str) -> int:
+    node = int(node)
+    if not 0 <= node < graph.n_nodes:
+        raise NodeNotFound(f"{what} node {node} is not in the map (0..{graph.n_nodes - 1})")
+    return node
+
+
+def goal_activation(graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
+                    *, gamma: float = GAMMA) -> np.ndarray:
+    """Exact fixed point of eq. 3 for goal significance 1 at ``goal``, shape (N,).
+
+    With no effort this is Dijkstra on weights :math:`-\\log \\gamma_{ij}` over the
+    reversed edges (activity flows from j back to i along i -> j), via
+    ``scipy.sparse.csgraph``. With effort :math:`e > 0`, the update
+    :math:`a \\mapsto \\gamma_{ij} a - e` is still monotone and never increases
+    activity, so a label-setting search (Dijkstra's, popping the highest
+    activation first) is exact too.
+
+    Raises
+    ------
+    NodeNotFound
+        If ``goal`` is not a node.
+    """
+    goal = _check_node(graph, goal, "goal")
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    effort = constraints.effort if constraints else 0.0
+    if constraints and goal in constraints.avoid_nodes:
+        return np.zeros(graph.n_nodes)
+    if effort == 0.0:
+        keep = factor > 0
+        # Reversed graph: an edge j <- i of weight -log gamma_ij (0 where gamma_ij = 1;
+        # scipy would read an explicit 0 as "no edge", so use the smallest positive).
+        w = -np.log(factor[keep])
+        w[w == 0] = np.finfo(float).tiny
+        rev = csr_matrix((w, (graph.indices[keep], graph.sources[keep])),
+                         shape=(graph.n_nodes, graph.n_nodes))
+        dist = dijkstra(rev, directed=True, indices=goal)
+        return np.exp(-dist)
+    return _activation_with_effort(graph, goal, factor, effort)
+
+
+def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndarray,
+                            effort: float) -> np.ndarray:
+    # Incoming edges of each node (CSR of the reversed graph).
+    order = np.argsort(graph.indices, kind="stable")
+    rev_src = graph.sources[order]
+    rev_ptr = np.zeros(graph.n_nodes + 1, dtype=np.int64)
+    np.cumsum(np.bincount(graph.indices, minlength=graph.n_nodes), out=rev_ptr[1:])
+    act = np.zeros(graph.n_nodes)
+    act[goal] = 1.0
+    done = np.zeros(graph.n_nodes, dtype=bool)
+    tie = count()
+    heap = [(-1.0, next(tie), goal)]
+    # Invariant: a node popped for the first time holds its final activation.
+    while heap:
+        neg, _, j = heapq.heappop(heap)
+        if done[j]:
+            continue
+        done[j] = True
+        for k in range(rev_ptr[j], rev_ptr[j + 1]):
+            i = rev_src[k]
+            a = factor[order[k]] * -neg - effort
+            if a > act[i] and not done[i]:
+                act[i] = a
+                heapq.heappush(heap, (-a, next(tie), i))
+    return act
+
+
+def propagate_activity(graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
+                       *, gamma: float = GAMMA, beta_a: float = 1.0, tol: float = 1e-12,
+                       max_iter: int = 100_000) -> np.ndarray:
+    r"""Iterate eq. 3 from zero activity until it saturates, shape (N,).
+
+    Parameters
+    ----------
+    beta_a : float in (0, 1]
+        :math:`\beta_a`, the propagation rate.
+    tol : float
+        Stop when no activation changes by more than ``tol`` in a sweep.
+    max_iter : int
+        Upper bound on sweeps (synchronous updates of all nodes).
+
+    Raises
+    ------
+    NodeNotFound, ValueError
+    """
+    goal = _check_node(graph, goal, "goal")
+    if not 0.0 < beta_a <= 1.0:
+        raise ValueError(f"beta_a must be in (0, 1], got {beta_a!r}")
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    effort = constraints.effort if constraints else 0.0
+    significance = np.zeros(graph.n_nodes)
+    significance[goal] = 1.0
+    if constraints and constraints.avoid_nodes:
+        significance[[n for n in constraints.avoid_nodes if 0 <= n < graph.n_nodes]] = 0.0
+    a = np.zeros(graph.n_nodes)
+    src = graph.sources
+    for _ in range(max_iter):
+        best = np.zeros(graph.n_nodes)
+        # max over j with exp_ij > 0 of gamma_ij a_j - e (clipped at 0: no negative activity)
+        np.maximum.at(best, src, np.maximum(factor * a[graph.indices] - effort, 0.0))
+        # eq. 3: a_i <- a_i + beta_a (max{a_i(g), max_j gamma_ij a_j} - a_i)
+        new = a + beta_a * (np.maximum(significance, best) - a)
+        if np.max(np.abs(new - a)) <= tol:
+            return new
+        a = new
+    return a
+
+
+def reachable_from(graph: SensorimotorGraph, start: int) -> np.ndarray:
+    """Boolean mask of nodes reachable from ``start`` along traversable edges."""
+    seen = np.zeros(graph.n_nodes, dtype=bool)
+    seen[start] = True
+    stack = [start]
+    while stack:
+        i = stack.pop()
+        for j in graph.indices[graph.out_edges(i)]:
+            if not seen[j]:
+                seen[j] = True
+                stack.append(int(j))
+    return seen
+
+
+def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints | None = None,
+         *, gamma: float = GAMMA, activation: np.ndarray | None = None) -> Plan:
+    """Plan from ``start`` to ``goal``: follow the edge of highest propagated activity.
+
+    From each node the plan takes the out-edge maximising
+    :math:`\\gamma_{ij} a_j` (the term that set :math:`a_i` in eq. 3), so the path
+    realises the start's activation exactly.
+
+    Parameters
+    ----------
+    activation : ndarray, optional
+        A precomputed :func:`goal_activation` for this goal and constraints.
+
+    Raises
+    ------
+    NodeNotFound
+        If start or goal is not a node.
+    NoPath
+        If the goal has no activation at the start; ``reason`` says whether the
+        map or the constraints cut it off.
+    """
+    start = _check_node(graph, start, "start")
+    goal = _check_node(graph, goal, "goal")
+    constraints = constraints or Constraints()
+    if start in constraints.avoid_nodes:
+        raise NoPath(f"start node {start} is one of the avoided nodes", "constraints")
+    a = goal_activation(graph, goal, constraints, gamma=gamma) if activation is None else activation
+    if not a[start] > 0:
+        if reachable_from(graph, start)[goal]:
+            raise NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
+        raise NoPath(f"the map has no path from node {start} to node {goal}", "map")
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    effort = constraints.effort
+    nodes, edges = [start], []
+    i = start
+    # Invariant: a strictly increases along the path (gamma_ij a_j - e = a_i <= ... < 1),
+    # so the walk visits no node twice and ends at the goal within N hops.
+    while i != goal:
+        sl = graph.out_edges(i)
+        k = sl.start + int(np.argmax(factor[sl] * a[graph.indices[sl]] - effort))
+        i = int(graph.indices[k])
+        nodes.append(i)
+        edges.append(k)
+        if len(nodes) > graph.n_nodes:  # pragma: no cover - guarded by the invariant
+            raise RuntimeError("plan did not converge; activation is not a fixed point")
+    motors = graph.motor[edges] if edges else np.zeros((0, graph.motor.shape[1]))
+    act = float(a[start])
+    return Plan(nodes=nodes, motors=np.array(motors), activation=act, cost=-math.log(act),
+                length=float(np.linalg.norm(motors, axis=1).sum()))
