@@ -88,6 +88,8 @@ class Edge(Base):
     target: Mapped[int] = mapped_column(Integer)
     exp_forward: Mapped[float] = mapped_column(Double)
     exp_backward: Mapped[float] = mapped_column(Double)
+    # Steps since the edge last learned (GNG edge ageing).
+    age: Mapped[float] = mapped_column(Double)
     # float64 little-endian mean motor vectors, source->target and target->source.
     motor_forward: Mapped[bytes] = mapped_column(LargeBinary)
     motor_backward: Mapped[bytes] = mapped_column(LargeBinary)

@@ -14,6 +14,25 @@ from service.errors import ProblemError
 from service.models import Edge, Map, Node, utcnow
 
 F8 = np.dtype("<f8")
+# Every key of tgng.learner.TGNG.get_state(); each is persisted somewhere below.
+STATE_KEYS = frozenset(
+    {
+        "version",
+        "params",
+        "nodes",
+        "edges",
+        "experience",
+        "motors",
+        "motor_dim",
+        "age",
+        "error",
+        "previous_winner",
+        "previous_input",
+        "n_steps",
+        "input_change",
+        "n_changes",
+    }
+)
 _NODES = Node.__table__
 _EDGES = Edge.__table__
 
@@ -118,6 +137,7 @@ def empty_state(row: Map) -> dict[str, Any]:
         "experience": np.zeros((0, 2)),
         "motors": np.zeros((0, 2, m)),
         "motor_dim": m,
+        "age": np.zeros(0),
         "error": 0.0,
         "previous_winner": -1,
         "previous_input": None,
@@ -144,6 +164,7 @@ def load_state(session: Session, row: Map) -> dict[str, Any]:
             Edge.target,
             Edge.exp_forward,
             Edge.exp_backward,
+            Edge.age,
             Edge.motor_forward,
             Edge.motor_backward,
         )
@@ -168,6 +189,7 @@ def load_state(session: Session, row: Map) -> dict[str, Any]:
         ).reshape(e, 2),
         "motors": motors.reshape(e, 2, m),
         "motor_dim": m,
+        "age": np.array([r.age for r in edge_rows], dtype=np.float64),
         "error": float(row.error),
         "previous_winner": int(row.previous_winner),
         "previous_input": None if row.previous_input is None else from_blob(row.previous_input),
@@ -195,6 +217,7 @@ def _edge_matrix(state: dict[str, Any]) -> np.ndarray:
         [
             np.asarray(state["edges"], dtype=np.float64).reshape(e, 2),
             np.asarray(state["experience"], dtype=np.float64).reshape(e, 2),
+            np.asarray(state["age"], dtype=np.float64).reshape(e, 1),
             np.asarray(state["motors"], dtype=np.float64).reshape(e, 2 * int(state["motor_dim"])),
         ],
         axis=1,
@@ -211,6 +234,9 @@ def save_state(
 ) -> None:
     """Write ``new`` over the rows that hold ``old`` (None: no rows yet), touching only what
     changed, and update the map row (version + 1 unless told otherwise)."""
+    unknown = set(new) - STATE_KEYS
+    if unknown:  # a learner state this store would silently lose: refuse instead
+        raise RuntimeError(f"learner state has keys the store does not persist: {sorted(unknown)}")
     nodes = np.asarray(new["nodes"], dtype=np.float64)
     changed, n_old = _changed_rows(None if old is None else old["nodes"], nodes)
     n_new = len(nodes)
@@ -244,26 +270,20 @@ def save_state(
             "target": int(r[1]),
             "exp_forward": float(r[2]),
             "exp_backward": float(r[3]),
-            "motor_forward": to_blob(r[4 : 4 + m]),
-            "motor_backward": to_blob(r[4 + m : 4 + 2 * m]),
+            "age": float(r[4]),
+            "motor_forward": to_blob(r[5 : 5 + m]),
+            "motor_backward": to_blob(r[5 + m : 5 + 2 * m]),
         }
 
     if len(changed):
-        cols = (
-            "source",
-            "target",
-            "exp_forward",
-            "exp_backward",
-            "motor_forward",
-            "motor_backward",
-        )
+        rows = [values(int(i)) for i in changed]
         session.execute(
             update(_EDGES)
             .where(_EDGES.c.map_id == bindparam("b_map"), _EDGES.c.idx == bindparam("b_idx"))
-            .values({c: bindparam(f"b_{c}") for c in cols}),
+            .values({c: bindparam(f"b_{c}") for c in rows[0]}),
             [
-                {"b_map": row.id, "b_idx": int(i), **{f"b_{k}": v for k, v in values(i).items()}}
-                for i in changed
+                {"b_map": row.id, "b_idx": int(i), **{f"b_{k}": v for k, v in r.items()}}
+                for i, r in zip(changed, rows, strict=True)
             ],
         )
     if e_new > e_old:

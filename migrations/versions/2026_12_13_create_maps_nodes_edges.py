@@ -47,6 +47,7 @@ def upgrade() -> None:
         sa.Column("target", sa.Integer(), nullable=False),
         sa.Column("exp_forward", sa.Double(), nullable=False),
         sa.Column("exp_backward", sa.Double(), nullable=False),
+        sa.Column("age", sa.Double(), nullable=False),
         sa.Column("motor_forward", sa.LargeBinary(), nullable=False),
         sa.Column("motor_backward", sa.LargeBinary(), nullable=False),
         sa.ForeignKeyConstraint(

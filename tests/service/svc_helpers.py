@@ -1,0 +1,81 @@
+"""Helpers for the service tests: small synthetic streams, map creation, problem checks."""
+
+from typing import Any
+
+import httpx
+import numpy as np
+
+
+def walk(n: int, *, seed: int = 0, start: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
+    """A random walk on a 2-D lattice of step 0.5 inside [0, 4]^2: sensors, motors, resets."""
+    rng = np.random.default_rng(seed)
+    moves = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5], [0.0, -0.5]])
+    pos = np.array(start, dtype=float)
+    sensors, motors = [pos.copy()], [np.zeros(2)]
+    for _ in range(n - 1):
+        while True:
+            mv = moves[rng.integers(4)]
+            nxt = pos + mv
+            if np.all((nxt >= 0) & (nxt <= 4)):
+                break
+        pos = nxt
+        sensors.append(pos.copy())
+        motors.append(mv.copy())
+    resets = np.zeros(n, dtype=bool)
+    resets[0] = True
+    return {"sensors": np.array(sensors), "motors": np.array(motors), "resets": resets}
+
+
+def as_observations(stream: dict[str, Any], lo: int = 0, hi: int | None = None) -> list[dict]:
+    """The JSON observations of rows lo:hi of a stream."""
+    hi = len(stream["sensors"]) if hi is None else hi
+    return [
+        {
+            "sensor": stream["sensors"][t].tolist(),
+            "motor": None if stream["resets"][t] else stream["motors"][t].tolist(),
+            "reset": bool(stream["resets"][t]),
+        }
+        for t in range(lo, hi)
+    ]
+
+
+def new_map(client: Any, name: str = "m", sensor_dim: int = 2, **params: Any) -> int:
+    """Create a map and return its id."""
+    body: dict[str, Any] = {"name": name, "sensor_dim": sensor_dim}
+    if params:
+        body["params"] = params
+    r = client.post("/v1/maps", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def assert_problem(response: httpx.Response, status: int, code: str) -> dict[str, Any]:
+    """The response is an RFC 9457 problem with this status and code."""
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith("application/problem+json")
+    body = response.json()
+    assert body["status"] == status and body["code"] == code, body
+    assert body["title"] and body["detail"] and body["type"].endswith(code)
+    return body
+
+
+def library_snapshot(name: str, stream: dict[str, Any], *chunks: int, **params: Any) -> dict:
+    """The JSON snapshot the service should hold after learning ``stream`` (in ``chunks``)."""
+    from service.export import to_node_link
+    from tgng.learner import TGNG
+
+    model = TGNG(**params)
+    bounds = [0, *chunks, len(stream["sensors"])]
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        model.partial_fit(
+            stream["sensors"][lo:hi], stream["motors"][lo:hi], resets=stream["resets"][lo:hi]
+        )
+    state = model.get_state()
+    return to_node_link(name, stream["sensors"].shape[1], stream["motors"].shape[1], state)
+
+
+def ndjson(observations: list[dict]) -> bytes:
+    """Observations one per line."""
+    import json
+
+    return b"".join(json.dumps(o).encode() + b"\n" for o in observations)

@@ -1,0 +1,67 @@
+"""The schema comes from the migrations only, matches the models, and migrates down and up."""
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import inspect
+
+from service import db
+from service.config import Settings
+from service.main import create_app
+
+TABLES = {"maps", "nodes", "edges"}
+
+
+def _tables(engine) -> set[str]:
+    return set(inspect(engine).get_table_names()) - {"alembic_version"}
+
+
+def test_upgrade_check_downgrade_upgrade(empty_database_url: str) -> None:
+    engine = db.make_engine(Settings(database_url=empty_database_url))
+    try:
+        assert _tables(engine) == set()
+        db.upgrade(engine)
+        assert _tables(engine) == TABLES
+        assert db.current_revision(engine) == db.head_revision()
+        db.check(engine)  # raises if models and migrations drift apart
+        db.downgrade(engine, "base")
+        assert _tables(engine) == set()
+        assert db.current_revision(engine) is None
+        db.upgrade(engine)
+        db.check(engine)
+        assert _tables(engine) == TABLES
+    finally:
+        engine.dispose()
+
+
+def test_check_detects_drift(empty_database_url: str) -> None:
+    engine = db.make_engine(Settings(database_url=empty_database_url))
+    try:
+        db.upgrade(engine)
+        with engine.begin() as conn:
+            conn.exec_driver_sql("DROP TABLE edges")
+        with pytest.raises(Exception, match="New upgrade operations detected"):
+            db.check(engine)
+    finally:
+        engine.dispose()
+
+
+def test_app_migrates_on_start(empty_database_url: str) -> None:
+    with TestClient(create_app(Settings(database_url=empty_database_url))) as client:
+        status = client.get("/v1/status").json()
+        assert status["schema_revision"] == db.head_revision()
+
+
+def test_app_refuses_old_schema_without_auto_migrate(empty_database_url: str) -> None:
+    settings = Settings(database_url=empty_database_url, auto_migrate=False)
+    with (
+        pytest.raises(db.SchemaOutdatedError, match="alembic upgrade head"),
+        TestClient(create_app(settings)),
+    ):
+        pass
+    engine = db.make_engine(settings)
+    try:
+        db.upgrade(engine)
+    finally:
+        engine.dispose()
+    with TestClient(create_app(settings)) as client:
+        assert client.get("/health").status_code == 200
