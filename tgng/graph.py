@@ -50,12 +50,20 @@ class SensorimotorGraph:
         ----------
         nodes : (N, d); edges : (E, 2) ``[u, v]``; experience : (E, 2)
             ``[exp_uv, exp_vu]``; motors : (E, 2, m) ``[mv_uv, mv_vu]``.
+
+        Raises
+        ------
+        ValueError
+            If a pair of nodes has more than one row.
         """
         nodes = np.array(nodes, dtype=np.float64)
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         experience = np.asarray(experience, dtype=np.float64).reshape(-1, 2)
         motors = np.asarray(motors, dtype=np.float64)
         m = motors.shape[-1] if motors.ndim == 3 else 0
+        pairs = np.sort(edges, axis=1)
+        if len(np.unique(pairs, axis=0)) != len(pairs):
+            raise ValueError("edges must be unique: one row per pair of nodes")
         src = np.concatenate([edges[:, 0], edges[:, 1]])
         dst = np.concatenate([edges[:, 1], edges[:, 0]])
         exp = np.concatenate([experience[:, 0], experience[:, 1]])

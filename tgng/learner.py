@@ -35,7 +35,7 @@ class TGNG:
         ``"auto"`` sets it online to ``auto_factor`` times the running mean of
         the change of input between consecutive readings (the paper's first open
         challenge).
-    delta : float, default 0.1
+    delta : float, default 0.3
         :math:`\delta`, the leak of the low-pass filter on the error (eq. 1), in
         (0, 1].
     beta_m : float, default 0.05
@@ -47,7 +47,7 @@ class TGNG:
         winner only (``frac`` = 1; the paper's best setting), or all edges from
         nodes the robot left to nodes it approached, the update fraction shared by
         their change of activity.
-    max_age : int or None, default 100
+    max_age : int or None, default 50
         :math:`a_{max}` of GNG steps 4 and 8: every step, the edges of the first
         winner age by one and an edge that learns is reset to age 0; edges older
         than ``max_age`` are removed. This forgets the long edges laid while the
@@ -131,10 +131,10 @@ class TGNG:
         self,
         *,
         theta: float | str = 0.4,
-        delta: float = 0.1,
+        delta: float = 0.3,
         beta_m: float = 0.05,
         association: str = "winner",
-        max_age: int | None = 100,
+        max_age: int | None = 50,
         auto_factor: float = 0.8,
     ) -> None:
         self.theta = theta

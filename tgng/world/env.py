@@ -217,7 +217,7 @@ def explore(
     step_length : float
         Length of every step, blocks. The default 0.5 makes random exploration
         visit every free block of the shipped mazes within about 8,000-15,000
-        steps, as in the paper's footnote 3 (see ``benchmarks/coverage.py``).
+        steps, as in the paper's footnote 3 (see ``benchmarks/exploration_coverage.py``).
     p : float
         Probability of a change of heading per step.
     distance_scale : float

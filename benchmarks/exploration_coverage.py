@@ -1,6 +1,6 @@
 """How many random-exploration steps until every free block has been visited (footnote 3).
 
-Usage: python benchmarks/coverage.py [--seeds 20] [--step-length 0.25]
+Usage: python benchmarks/exploration_coverage.py [--seeds 20] [--step-length 0.25]
 Prints, per maze, the median and range of the steps needed over seeds.
 """
 

@@ -1,0 +1,192 @@
+"""The TGNG learner: eqs. 1 and 2 on hand-computed cases, insertion, ageing, streaming."""
+
+import numpy as np
+import pytest
+
+from tgng import _tgng_kernel as kernel
+from tgng.learner import TGNG
+from tgng.world import explore
+
+
+def line(n, step=0.5):
+    """n readings along +x, each arrived at by the motor (step, 0)."""
+    X = np.column_stack([np.arange(n) * step, np.zeros(n)])
+    M = np.tile([step, 0.0], (n, 1))
+    M[0] = 0
+    return X, M
+
+
+def test_eq1_error_is_a_low_pass_of_the_winner_distance():
+    X = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.4], [0.1, 0.0]])
+    M = np.zeros_like(X)
+    model = TGNG(theta=10.0, delta=0.25).partial_fit(X, M)  # no insertion
+    eps = 0.0
+    for d in (0.3, 0.4, 0.1):  # distances to the only node, at the origin
+        eps = eps + 0.25 * (d - eps)  # eq. 1
+    assert model.n_nodes_ == 1
+    assert model.error_ == pytest.approx(eps, abs=1e-15)
+
+
+def test_insertion_when_error_exceeds_theta_resets_error_and_links_nearest():
+    # delta = 1: eps equals the current distance, so a node is inserted whenever d > theta.
+    X = np.array([[0.0, 0.0], [0.3, 0.0], [0.6, 0.0], [0.65, 0.0]])
+    M = np.array([[0, 0], [0.3, 0], [0.3, 0], [0.05, 0]], dtype=float)
+    model = TGNG(theta=0.4, delta=1.0).partial_fit(X, M)
+    # 0.3 from node 0: no node; 0.6 from node 0: new node 1 at 0.6; 0.65: 0.05 from node 1.
+    assert np.array_equal(model.nodes_, [[0.0, 0.0], [0.6, 0.0]])
+    assert model.error_ == pytest.approx(1.0 * (0.05 - 0.0))
+    assert np.array_equal(model.edges_, [[1, 0]])  # new node linked to its nearest node
+    # the winner edge 0 -> 1 learned the motor (0.3, 0) in the direction travelled only
+    assert np.array_equal(model.experience_, [[0.0, 1.0]])
+    assert np.allclose(model.motors_[0, 1], [0.3, 0.0])
+    assert model.previous_winner_ == 1 and model.n_steps_ == 4
+
+
+def test_eq2_first_case_is_the_running_mean():
+    exp = np.zeros((1, 2))
+    mv = np.zeros((1, 2, 2))
+    motors = [np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0])]
+    for m in motors:
+        kernel.mam_update(exp, mv, 0, 0, m, 1.0, 0.1)
+    assert np.allclose(mv[0, 0], np.mean(motors, axis=0))
+    assert exp[0, 0] == 3.0
+    # fractional updates: (exp mv + m frac) / (exp + frac)
+    kernel.mam_update(exp, mv, 0, 0, np.array([4.0, 0.0]), 0.5, 0.1)
+    assert np.allclose(mv[0, 0], (3 * np.array([2 / 3, 2 / 3]) + 0.5 * np.array([4.0, 0.0])) / 3.5)
+    assert exp[0, 0] == 3.5
+
+
+def test_eq2_second_case_is_a_moving_average_continuous_at_one_over_beta():
+    beta = 0.25
+    exp = np.array([[1 / beta, 0.0]])
+    mv = np.array([[[2.0, 0.0], [0.0, 0.0]]])
+    kernel.mam_update(exp, mv, 0, 0, np.array([0.0, 2.0]), 1.0, beta)
+    # (mv + m beta frac) / (1 + beta frac)
+    assert np.allclose(mv[0, 0], (np.array([2.0, 0.0]) + 0.25 * np.array([0.0, 2.0])) / 1.25)
+    # the same as the first case would give with exp = 1 / beta: no jump between the cases
+    first = (4 * np.array([2.0, 0.0]) + np.array([0.0, 2.0])) / 5
+    assert np.allclose(mv[0, 0], first)
+    assert exp[0, 0] == 5.0
+
+
+def test_no_edge_across_an_episode_reset():
+    X, M = line(3, step=1.0)
+    R = np.array([True, False, True])
+    model = TGNG(theta=0.4, delta=1.0, max_age=None).partial_fit(X, M, R)
+    assert model.n_nodes_ == 3
+    # node 1 was linked to node 0 (insertion) and learned 0 -> 1; node 2 only got its
+    # insertion edge (to its nearest, node 1) and no experience
+    exp = {tuple(e): x.tolist() for e, x in zip(model.edges_, model.experience_, strict=True)}
+    assert exp == {(1, 0): [0.0, 1.0], (2, 1): [0.0, 0.0]}
+    assert model.n_edges_ == 1
+
+
+def test_edges_age_and_are_removed_past_max_age():
+    # Walk 0 -> 1 once, then stay at node 1: the edge's age grows by one per step.
+    X = np.array([[0.0, 0.0], [1.0, 0.0]] + [[1.0, 0.0]] * 4)
+    M = np.zeros_like(X)
+    model = TGNG(theta=0.4, delta=1.0, max_age=3).partial_fit(X[:5], M[:5])
+    assert np.array_equal(model.age_, [3.0])
+    model.partial_fit(X[5:], M[5:])
+    assert len(model.edges_) == 0 and model.n_nodes_ == 2  # nodes stay
+
+
+def test_trajectory_mode_shares_one_full_update_per_transition():
+    traj = explore("empty", 3_000, seed=0)
+    model = TGNG(association="trajectory", max_age=None)
+    model.partial_fit(traj.sensors, traj.motors, traj.resets)
+    winner = TGNG(max_age=None).partial_fit(traj.sensors, traj.motors, traj.resets)
+    # Both modes see the same winners; each transition (s1 != s2) distributes exactly 1.
+    assert model.experience_.sum() == pytest.approx(winner.experience_.sum())
+    assert model.n_edges_ >= winner.n_edges_
+
+
+@pytest.mark.parametrize("association", ["winner", "trajectory"])
+@pytest.mark.parametrize("theta", [0.4, "auto"])
+def test_one_batch_and_many_batches_give_the_identical_map(association, theta):
+    traj = explore("teleport", 20_000, seed=4)
+    params = {"association": association, "theta": theta, "max_age": 30}
+    whole = TGNG(**params).partial_fit(traj.sensors, traj.motors, traj.resets)
+    pieces = TGNG(**params)
+    cuts = [0, 1, 2, 17, 900, 901, 5_000, 13_333, 20_000]
+    for a, b in zip(cuts, cuts[1:], strict=False):
+        pieces.partial_fit(traj.sensors[a:b], traj.motors[a:b], traj.resets[a:b])
+    sa, sb = whole.get_state(), pieces.get_state()
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        assert np.array_equal(sa[key], sb[key]), key
+
+
+def test_state_round_trip_continues_bit_for_bit():
+    traj = explore("teleport", 30_000, sensor="distance", seed=5)
+    n = 12_345
+    ref = TGNG(theta=5.0).partial_fit(traj.sensors, traj.motors, traj.resets)
+    first = TGNG(theta=5.0).partial_fit(traj.sensors[:n], traj.motors[:n], traj.resets[:n])
+    state = first.get_state()
+    as_lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
+    restored = TGNG.from_state(as_lists)
+    for key, value in TGNG.from_state(state).get_state().items():
+        assert np.array_equal(value, state[key]), key
+    restored.partial_fit(traj.sensors[n:], traj.motors[n:], traj.resets[n:])
+    for key, value in ref.get_state().items():
+        assert np.array_equal(value, restored.get_state()[key]), key
+
+
+def test_map_grows_less_for_larger_theta():
+    traj = explore("maze", 50_000, seed=1)
+    nodes = [TGNG(theta=t).partial_fit(traj.sensors, traj.motors, traj.resets).n_nodes_
+             for t in (0.25, 0.4, 0.7)]
+    assert nodes[0] > nodes[1] > nodes[2]
+
+
+def test_auto_theta_follows_the_mean_input_change():
+    traj = explore("empty", 5_000, seed=0)
+    model = TGNG(theta="auto", auto_factor=0.8).partial_fit(traj.sensors, traj.motors, traj.resets)
+    state = model.get_state()
+    steps = np.linalg.norm(np.diff(traj.sensors, axis=0), axis=1)
+    assert state["input_change"] == pytest.approx(steps.mean())
+    assert state["n_changes"] == len(steps)
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"theta": -1}, "theta must be"),
+        ({"theta": "big"}, "theta must be"),
+        ({"delta": 0}, "delta must be in"),
+        ({"beta_m": 2}, "beta_m must be in"),
+        ({"association": "all"}, "association must be one of"),
+        ({"max_age": 0}, "max_age must be"),
+    ],
+)
+def test_invalid_parameters_raise(params, message):
+    X, M = line(3)
+    with pytest.raises(ValueError, match=message):
+        TGNG(**params).partial_fit(X, M)
+
+
+def test_invalid_batches_raise():
+    X, M = line(3)
+    model = TGNG()
+    with pytest.raises(ValueError, match="2-D"):
+        model.partial_fit(X[0], M)
+    with pytest.raises(ValueError, match="one row per reading"):
+        model.partial_fit(X, M[:2])
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        model.partial_fit(np.where(X == 0.5, np.nan, X), M)
+    with pytest.raises(ValueError, match="resets must have shape"):
+        model.partial_fit(X, M, [True])
+    model.partial_fit(X, M)
+    with pytest.raises(ValueError, match="sensor dimension 2"):
+        model.partial_fit(np.zeros((2, 3)), np.zeros((2, 2)))
+    with pytest.raises(AttributeError, match="not learned"):
+        TGNG().nodes_  # noqa: B018
+
+
+def test_sklearn_style_params():
+    model = TGNG(theta=0.55)
+    assert model.get_params()["theta"] == 0.55
+    assert model.set_params(delta=0.2) is model and model.delta == 0.2
+    with pytest.raises(ValueError, match="unknown TGNG parameter"):
+        model.set_params(alpha=1)
+    assert repr(TGNG()).startswith("TGNG(theta=0.4")

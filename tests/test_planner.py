@@ -1,0 +1,169 @@
+"""Activity propagation (eq. 3), its exact Dijkstra equivalent, constraints and plans."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tgng.graph import SensorimotorGraph
+from tgng.learner import TGNG
+from tgng.planner import (
+    Constraints,
+    NodeNotFound,
+    NoPath,
+    goal_activation,
+    plan,
+    propagate_activity,
+    propagation_factors,
+)
+from tgng.world import explore
+
+
+def graph_from(n, directed_edges, dim=2):
+    """A graph with nodes on the x axis and the given (i, j, motor) edges."""
+    nodes = np.column_stack([np.arange(n, dtype=float), np.zeros(n)])[:, :dim]
+    edges, exp, mv = [], [], []
+    for i, j, m in directed_edges:
+        edges.append([i, j])
+        exp.append([1.0, 0.0])
+        mv.append([m, [0.0] * len(m)])
+    return SensorimotorGraph.from_edges(nodes, np.array(edges).reshape(-1, 2),
+                                        np.array(exp).reshape(-1, 2),
+                                        np.array(mv, dtype=float).reshape(-1, 2, len(m)))
+
+
+CHAIN = [(0, 1, [1.0, 0.0]), (1, 2, [1.0, 0.0])]
+
+
+def test_chain_activation_is_gamma_to_the_hops():
+    g = graph_from(3, CHAIN)
+    assert np.allclose(goal_activation(g, 2, gamma=0.9), [0.81, 0.9, 1.0])
+    # edges are traversable only in the experienced direction
+    assert np.allclose(goal_activation(g, 0, gamma=0.9), [1.0, 0.0, 0.0])
+
+
+def test_direction_penalty_example_of_section_3d():
+    # 70 % of the movement in +x, a .25 penalty on +x: gamma * ((1 - .25) * .7 + .3) = .825 gamma
+    g = graph_from(2, [(0, 1, [0.7, 0.3])])
+    f = propagation_factors(g, Constraints({"+x": 0.25}), gamma=0.9)
+    assert f == pytest.approx([0.825 * 0.9])
+    # several penalised directions combine: .7 share of +x at .25, .3 share of +y at .5
+    f2 = propagation_factors(g, Constraints({"+x": 0.25, "+1": 0.5}), gamma=0.9)
+    assert f2 == pytest.approx([0.9 * (1 - 0.25 * 0.7 - 0.5 * 0.3)])
+    # a penalty on a direction the edge does not move in changes nothing
+    assert propagation_factors(g, Constraints({"-x": 1.0}), gamma=0.9) == pytest.approx([0.9])
+
+
+def test_effort_is_subtracted_per_traversal():
+    g = graph_from(3, CHAIN)
+    a = goal_activation(g, 2, Constraints(effort=0.1), gamma=0.9)
+    assert np.allclose(a, [0.9 * (0.9 - 0.1) - 0.1, 0.9 - 0.1, 1.0])
+
+
+def test_plan_takes_the_cheaper_route_and_constraints_reroute_it():
+    # 0 -> 1 -> 3 moves +x; 0 -> 2 -> 4 -> 3 moves -y first (a detour)
+    edges = [(0, 1, [1.0, 0.0]), (1, 3, [1.0, 0.0]), (0, 2, [0.0, -1.0]),
+             (2, 4, [0.0, -1.0]), (4, 3, [0.0, 1.0])]
+    g = graph_from(5, edges)
+    p = plan(g, 0, 3, gamma=0.9)
+    assert p.nodes == [0, 1, 3] and p.hops == 2
+    assert np.allclose(p.motors, [[1, 0], [1, 0]])
+    assert p.activation == pytest.approx(0.81)
+    assert p.cost == pytest.approx(-2 * math.log(0.9))
+    assert p.length == pytest.approx(2.0)
+    q = plan(g, 0, 3, Constraints({"+x": 0.5}), gamma=0.9)
+    assert q.nodes == [0, 2, 4, 3]
+    assert plan(g, 0, 3, Constraints(avoid_nodes={1}), gamma=0.9).nodes == [0, 2, 4, 3]
+
+
+def test_unreachable_goal_says_whether_map_or_constraints_cut_it():
+    g = graph_from(4, CHAIN)
+    with pytest.raises(NoPath) as err:
+        plan(g, 0, 3)
+    assert err.value.reason == "map"
+    with pytest.raises(NoPath) as err:
+        plan(g, 0, 2, Constraints({"+x": 1.0}))
+    assert err.value.reason == "constraints"
+    with pytest.raises(NoPath) as err:
+        plan(g, 0, 2, Constraints(avoid_nodes={1}))
+    assert err.value.reason == "constraints"
+    with pytest.raises(NodeNotFound):
+        plan(g, 0, 9)
+
+
+def test_duplicate_edges_are_rejected():
+    with pytest.raises(ValueError, match="unique"):
+        graph_from(2, [(0, 1, [1.0, 0.0]), (1, 0, [-1.0, 0.0])])
+
+
+def test_plan_from_goal_to_itself_is_empty():
+    g = graph_from(3, CHAIN)
+    p = plan(g, 2, 2)
+    assert p.nodes == [2] and p.hops == 0 and p.cost == 0.0 and p.motors.shape == (0, 2)
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [({"gamma": 1.0}, "gamma must be in"), ({"gamma": 0.0}, "gamma must be in")],
+)
+def test_invalid_gamma(params, message):
+    with pytest.raises(ValueError, match=message):
+        goal_activation(graph_from(3, CHAIN), 2, **params)
+
+
+def test_invalid_constraints():
+    with pytest.raises(ValueError, match="must be in"):
+        Constraints({"+x": 1.5})
+    with pytest.raises(ValueError, match="effort"):
+        Constraints(effort=-1)
+    with pytest.raises(ValueError, match="direction"):
+        propagation_factors(graph_from(3, CHAIN), Constraints({"up": 0.5}))
+    with pytest.raises(ValueError, match="axis 2"):
+        propagation_factors(graph_from(3, CHAIN), Constraints({"+2": 0.5}))
+
+
+def random_graph(rng, n):
+    m = rng.integers(n, 4 * n)
+    edges = rng.integers(0, n, size=(m, 2))
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    _, first = np.unique(np.sort(edges, axis=1), axis=0, return_index=True)
+    edges = edges[np.sort(first)]  # one row per pair, as a learner makes them
+    exp = rng.integers(0, 3, size=(len(edges), 2)).astype(float)
+    mv = rng.normal(size=(len(edges), 2, 2))
+    return SensorimotorGraph.from_edges(rng.normal(size=(n, 2)), edges, exp, mv)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_iterating_eq3_and_dijkstra_give_the_same_activation(seed):
+    rng = np.random.default_rng(seed)
+    g = random_graph(rng, int(rng.integers(2, 60)))
+    goal = int(rng.integers(g.n_nodes))
+    constraints = Constraints(
+        {"+x": float(rng.uniform()), "-y": float(rng.uniform())} if seed % 2 else {},
+        avoid_nodes=set(rng.integers(0, g.n_nodes, size=2).tolist()) - {goal} if seed % 3 == 0
+        else set(),
+        effort=float(rng.uniform(0, 0.05)) if seed % 4 == 1 else 0.0,
+    )
+    gamma = float(rng.uniform(0.5, 0.99))
+    exact = goal_activation(g, goal, constraints, gamma=gamma)
+    iterated = propagate_activity(g, goal, constraints, gamma=gamma, beta_a=0.7, tol=1e-14)
+    assert np.allclose(exact, iterated, atol=1e-9)
+
+
+def test_equivalence_on_a_learned_map():
+    traj = explore("teleport", 30_000, seed=3)
+    g = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
+    c = Constraints({"+x": 0.5})
+    for goal in (0, g.n_nodes // 2, g.n_nodes - 1):
+        assert np.allclose(goal_activation(g, goal, c), propagate_activity(g, goal, c), atol=1e-9)
+
+
+def test_plan_realises_the_start_activation():
+    traj = explore("teleport", 30_000, seed=3)
+    g = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
+    a = goal_activation(g, 5)
+    for start in range(0, g.n_nodes, 37):
+        if a[start] > 0:
+            p = plan(g, start, 5, activation=a)
+            assert p.nodes[-1] == 5 and len(set(p.nodes)) == len(p.nodes)
+            assert 0.9 ** p.hops == pytest.approx(p.activation)

@@ -1,0 +1,165 @@
+"""The maze world: layouts, coordinates, sensors, the Gymnasium-style env, exploration."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tgng.world import FREE, LAYOUTS, TELEPORTER, WALL, Maze, MazeEnv, explore
+from tgng.world.env import DISTANCE_SCALE, STEP_LENGTH
+
+TINY = """
+; a 7x5 room with one teleporter pair
+#######
+A.....#
+#.....#
+#.....A
+#######
+"""
+
+
+def test_shipped_layouts_share_size_and_block_count():
+    mazes = {name: Maze.load(name) for name in LAYOUTS}
+    assert {m.shape for m in mazes.values()} == {(21, 21)}
+    assert len(mazes["maze"].free_blocks()) == len(mazes["teleport"].free_blocks())
+    assert len(mazes["teleport"].pairs) == 3
+    assert len(mazes["maze"].pairs) == 0
+    # The teleporter maze is the maze with three pairs of wall blocks made teleporters.
+    tele = mazes["teleport"].grid
+    assert np.array_equal(np.where(tele == TELEPORTER, WALL, tele), mazes["maze"].grid)
+
+
+def test_load_from_path(tmp_path):
+    path = tmp_path / "tiny.txt"
+    path.write_text(TINY)
+    maze = Maze.load(path)
+    assert maze.name == "tiny" and maze.shape == (5, 7)
+    with pytest.raises(FileNotFoundError, match="no maze layout"):
+        Maze.load(tmp_path / "missing.txt")
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("###\n#x#\n###\n", "unknown maze character"),
+        ("###\n#.#\n##\n", "differ in length"),
+        ("###\n#..\n###\n", "border must be closed"),
+        ("#A#\n#.#\n###\n", "appears 1 times"),
+        ("#####\n#.A.#\n#...#\n#A###\n#####\n", "free orthogonal neighbours"),
+    ],
+)
+def test_malformed_layouts_are_rejected(text, message):
+    with pytest.raises(ValueError, match=message):
+        Maze.from_text(text)
+
+
+def test_coordinates_put_row_zero_on_top():
+    maze = Maze.from_text(TINY)
+    assert np.array_equal(maze.block_center(1, 1), [1.5, 3.5])
+    assert maze.block_of(1.5, 3.5) == (1, 1)
+    assert maze.block_of(5.99, 1.01) == (3, 5)
+
+
+def test_evaluation_locations_are_free_block_centres():
+    maze = Maze.load("maze")
+    locs = maze.evaluation_locations()
+    assert locs.shape == (9, 2)
+    for x, y in locs:
+        assert maze.grid[maze.block_of(x, y)] == FREE
+    # top row first, left to right
+    assert locs[0, 1] == locs[1, 1] == locs[2, 1] > locs[3, 1] > locs[6, 1]
+    assert locs[0, 0] < locs[1, 0] < locs[2, 0]
+
+
+def test_optimal_distances_use_eight_neighbours_and_teleporters():
+    empty = Maze.load("empty")
+    d = empty.optimal_distances((1.5, 1.5))
+    assert d[empty.block_of(3.5, 3.5)] == pytest.approx(2 * math.sqrt(2))
+    assert d[empty.block_of(5.5, 1.5)] == pytest.approx(4.0)
+    tiny = Maze.from_text(TINY)
+    # From the open side of A (1.5, 3.5) one teleport step reaches B's open side (5.5, 1.5).
+    assert tiny.optimal_distances((1.5, 3.5))[tiny.block_of(5.5, 1.5)] == pytest.approx(1.0)
+    maze, tele = Maze.load("maze"), Maze.load("teleport")
+    a, b = maze.evaluation_locations()[[0, 8]]
+    shortcut = tele.optimal_distances(a)[tele.block_of(*b)]
+    assert shortcut < maze.optimal_distances(a)[maze.block_of(*b)]
+
+
+def test_env_reset_with_seed_is_reproducible():
+    env = MazeEnv("teleport", noise=0.1)
+    obs1, info1 = env.reset(seed=3)
+    obs2, info2 = env.reset(seed=3)
+    assert np.array_equal(obs1, obs2)
+    assert np.array_equal(info1["position"], info2["position"])
+
+
+def test_env_step_moves_slides_along_walls_and_clips():
+    env = MazeEnv(Maze.from_text(TINY))
+    obs, _ = env.reset(options={"position": (2.5, 2.5)})
+    obs, reward, terminated, truncated, info = env.step([0.25, 0.0])
+    assert np.allclose(obs, [2.75, 2.5]) and reward == 0.0 and not terminated and not truncated
+    env.reset(options={"position": (2.5, 3.8)})
+    obs, *_ = env.step([0.3, 0.4])  # up into the top wall: keeps the x part
+    assert np.allclose(obs, [2.8, 3.8])
+    env.reset(options={"position": (2.5, 2.5)})
+    obs, *_ = env.step([10.0, 0.0])  # clipped to max_step
+    assert np.allclose(obs, [2.5 + STEP_LENGTH, 2.5])
+    with pytest.raises(ValueError, match="finite"):
+        env.step([np.nan, 0.0])
+
+
+def test_env_teleporter_puts_robot_at_counterparts_open_side():
+    env = MazeEnv(Maze.from_text(TINY))
+    env.reset(options={"position": (1.3, 3.5)})
+    obs, *_, info = env.step([-0.4, 0.0])  # into A at (0, 3.5)
+    assert info["teleported"]
+    assert np.allclose(obs, [5.5, 1.5])  # centre of the block left of B
+
+
+def test_distance_sensor_reads_exact_ray_lengths():
+    env = MazeEnv("empty", sensor="distance")
+    reading = env.observe((1.5, 1.5))
+    s = DISTANCE_SCALE
+    # rays at 0, 45, ..., 315 degrees; the free room spans 1 <= x, y <= 20
+    r2 = math.sqrt(2)
+    expected = [18.5, 18.5 * r2, 18.5, 0.5 * r2, 0.5, 0.5 * r2, 0.5, 0.5 * r2]
+    assert np.allclose(reading, np.array(expected) * s)
+
+
+def test_sensor_noise_has_the_requested_deviation():
+    traj = explore("empty", 20_000, sensor="xy", noise=0.3, seed=1)
+    assert np.std(traj.sensors - traj.positions) == pytest.approx(0.3, rel=0.05)
+
+
+def test_explore_same_seed_same_trajectory():
+    a = explore("teleport", 5_000, sensor="distance", noise=0.5, seed=7)
+    b = explore("teleport", 5_000, sensor="distance", noise=0.5, seed=7)
+    c = explore("teleport", 5_000, sensor="distance", noise=0.5, seed=8)
+    for field in ("sensors", "motors", "resets", "positions"):
+        assert np.array_equal(getattr(a, field), getattr(b, field))
+    assert not np.array_equal(a.positions, c.positions)
+
+
+def test_explorer_never_enters_a_wall_and_steps_fixed_length():
+    maze = Maze.load("teleport")
+    traj = explore(maze, 50_000, seed=2)
+    blocks = [maze.grid[maze.block_of(x, y)] for x, y in traj.positions]
+    assert set(blocks) == {FREE}
+    lengths = np.linalg.norm(traj.motors[1:], axis=1)
+    assert np.allclose(lengths, STEP_LENGTH)
+    assert traj.resets[0] and not traj.resets[1:].any()
+    # teleports happen: some displacements are far longer than a step
+    jumps = np.linalg.norm(np.diff(traj.positions, axis=0), axis=1)
+    assert np.any(jumps > 2.0)
+    # the turn probability p = .2: headings change on about a fifth of the steps
+    # (plus redraws at walls)
+    m = traj.motors[1:]
+    changed = np.mean(np.any(~np.isclose(m[1:], m[:-1]), axis=1))
+    assert 0.2 < changed < 0.4
+
+
+def test_explore_visits_every_free_block_within_footnote_3_budget():
+    maze = Maze.load("maze")
+    traj = explore(maze, 30_000, seed=0)
+    visited = {maze.block_of(x, y) for x, y in traj.positions}
+    assert visited == {tuple(b) for b in maze.free_blocks()}
