@@ -106,7 +106,8 @@ class Controller:
     >>> g = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
     >>> env = MazeEnv("empty")
     >>> obs, _ = env.reset(options={"position": (2.5, 2.5)})
-    >>> ctl = Controller(g, goal=int(ctl_goal := g.nodes[:, 0].argmax()))
+    >>> goal = int(g.nodes[:, 0].argmax())  # the right-most node
+    >>> ctl = Controller(g, goal)
     >>> for _ in range(500):
     ...     node, motor = ctl.act(obs)
     ...     if node == ctl.goal:

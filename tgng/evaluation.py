@@ -232,7 +232,10 @@ def evaluate(maze: Maze | str, *, sensor: str = "xy", steps: int = 100_000, seed
 
 
 def summarize(results: Sequence[SeedResult]) -> dict[str, tuple[float, float]]:
-    """Mean and standard deviation over seeds of every figure of :class:`MapScore`."""
+    """Mean and sample standard deviation over seeds of every figure of :class:`MapScore`.
+
+    Runs without a value (e.g. no successful run for ``path_ratio``) are left out.
+    """
     rows = [r.as_dict() for r in results]
     keys = ["success", "path_ratio", "walked_length", "planned_length", "plus_x_share",
             "nodes", "edges", "seconds"]
@@ -240,5 +243,6 @@ def summarize(results: Sequence[SeedResult]) -> dict[str, tuple[float, float]]:
     for k in keys:
         v = np.array([row[k] for row in rows], dtype=float)
         v = v[np.isfinite(v)]
-        out[k] = (float(v.mean()), float(v.std())) if len(v) else (math.nan, math.nan)
+        sd = float(v.std(ddof=1)) if len(v) > 1 else 0.0  # sample SD over seeds
+        out[k] = (float(v.mean()), sd) if len(v) else (math.nan, math.nan)
     return out
