@@ -1,0 +1,389 @@
+"""The experiments of section III, one command each: ``tgng experiment NAME``.
+
+Each experiment is a list of settings (a label, the options that differ from the
+defaults, and the learning checkpoints). One generic runner learns a map per seed
+and setting with :func:`tgng.cli.run_seeds`, writes ``<out>/<name>.csv`` (one row
+per seed and checkpoint), ``<out>/<name>.json`` (the rows, mean ± SD per setting
+and checkpoint, the command and the runtime) and ``<out>/<name>.png``, and
+prints a table. Settings shared by several experiments (e.g. the teleporter maze
+with x,y sensors at theta = .4) are learned once per ``tgng experiment all``.
+
+Learner parameters not named by a setting (delta, beta_m, max_age, ...) are the
+defaults of :class:`tgng.learner.TGNG`, read when the experiment runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+from tgng.cli import (
+    DEFAULT_THETA,
+    _positive_int,
+    add_learning_arguments,
+    format_table,
+    learning_options,
+    run_seeds,
+)
+from tgng.evaluation import SeedResult, summarize
+
+__all__ = ["Setting", "Experiment", "EXPERIMENTS", "run_experiment", "add_parser"]
+
+#: Learning checkpoints of the learning curves (Fig. 3, 4, 6, 7), log-spaced.
+CURVE = (1_000, 3_000, 10_000, 30_000, 100_000, 300_000, 1_000_000)
+#: Learning steps of the parameter sweeps (Fig. 5, 8, 9, Table I).
+FINAL = 1_000_000
+#: Learning steps of the distance-sensor noise sweep (Fig. 10): 300,000 rather than
+#: 1,000,000 to keep ``all`` within about 25 minutes on two cores (noisy distance
+#: readings grow the most nodes, and each step costs a nearest-node search).
+NOISE_DISTANCE_STEPS = 300_000
+
+XY_THETAS = (0.25, 0.4, 0.55, 0.7, 0.85)
+DISTANCE_THETAS = (3.0, 5.0, 6.0, 9.0)
+PENALTIES = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
+XY_NOISE = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+DISTANCE_NOISE = (0.0, 1.0, 2.0, 3.0)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One learner/maze setting of an experiment.
+
+    ``options`` override the defaults of ``tgng evaluate`` (same names as its
+    options: maze, sensor, theta, noise, association, mode, penalty, ...).
+    ``group`` is the line the setting belongs to in the plot and ``x`` its
+    abscissa in a sweep (None: drawn as a horizontal reference line).
+    """
+
+    label: str
+    options: dict
+    group: str = ""
+    x: float | None = None
+    steps: tuple[int, ...] = (FINAL,)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """An experiment: its settings and how to plot them.
+
+    ``kind`` is "curve" (metrics against learning steps, log scale) or "sweep"
+    (metrics at the last checkpoint against ``Setting.x``); ``metrics`` are keys
+    of :meth:`tgng.evaluation.SeedResult.as_dict`, one panel each.
+    """
+
+    name: str
+    title: str
+    settings: tuple[Setting, ...]
+    kind: str = "curve"
+    metrics: tuple[str, ...] = ("success",)
+    xlabel: str = "learning steps"
+    panels_by_group: bool = False
+    notes: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def _xy(theta: float) -> str:
+    return f"x,y θ={theta:g}"
+
+
+def _dist(theta: float) -> str:
+    return f"distance θ={theta:g}"
+
+
+def _theta_sweep() -> tuple[Setting, ...]:
+    xy = [Setting(_xy(t), {"maze": "teleport", "sensor": "xy", "theta": t}, "x,y sensors", t,
+                  CURVE) for t in XY_THETAS]
+    dist = [Setting(_dist(t), {"maze": "teleport", "sensor": "distance", "theta": t},
+                    "distance sensors", t, CURVE) for t in DISTANCE_THETAS]
+    return tuple(xy + dist)
+
+
+def _build() -> dict[str, Experiment]:
+    mazes = ("empty", "maze", "teleport")
+    fig3 = Experiment("fig3", "Fig. 3: learning curves, x,y sensors", tuple(
+        Setting(m, {"maze": m}, m, steps=CURVE) for m in mazes))
+    fig4 = Experiment("fig4", "Fig. 4: association at learning and motor selection at control "
+                              "(teleporter maze)", (
+        Setting("best edge / best edge", {"association": "winner", "mode": "best"},
+                "learn winner, control best", steps=CURVE),
+        Setting("best edge / weighted", {"association": "winner", "mode": "weighted"},
+                "learn winner, control weighted", steps=CURVE),
+        Setting("averaging / weighted", {"association": "trajectory", "mode": "weighted"},
+                "learn trajectory, control weighted", steps=CURVE),
+    ))
+    fig5 = Experiment("fig5", "Fig. 5: success after 1M steps against theta_eps (teleporter maze)",
+                      _theta_sweep(), kind="sweep", metrics=("success",),
+                      xlabel="θ_ε", panels_by_group=True)
+    table1 = Experiment("table1", "Table I: nodes and edges after 1M steps (teleporter maze)",
+                        _theta_sweep(), kind="sweep", metrics=("nodes", "edges"),
+                        xlabel="θ_ε", panels_by_group=True)
+    fig6 = Experiment("fig6", "Fig. 6: x,y against distance sensors", tuple(
+        Setting(f"{m} {s}", {"maze": m, "sensor": s}, f"{m}, {s}", steps=CURVE)
+        for m in ("maze", "teleport") for s in ("xy", "distance")))
+    fig7 = Experiment("fig7", "Fig. 7: distance sensors, theta_eps sweep (teleporter maze)", tuple(
+        Setting(_dist(t), {"maze": "teleport", "sensor": "distance", "theta": t}, _dist(t),
+                steps=CURVE) for t in DISTANCE_THETAS))
+    fig8 = Experiment("fig8", "Fig. 8: +x movement penalty at planning (teleporter maze, x,y, "
+                              "1M steps)", tuple(
+        Setting(f"+x penalty {p:g}", {"penalty": [("+x", p)] if p else []}, "x,y", p)
+        for p in PENALTIES), kind="sweep", metrics=("path_ratio", "plus_x_share"),
+                      xlabel="+x penalty")
+    fig9 = Experiment("fig9", "Fig. 9: Gaussian sensor noise, x,y sensors, θ_ε = .4 (teleporter "
+                              "maze, 1M steps)", tuple(
+        Setting(f"x,y σ={s:g}", {"noise": s}, "x,y θ=0.4", s) for s in XY_NOISE),
+                      kind="sweep", metrics=("success", "nodes", "edges"), xlabel="noise σ")
+    fig10 = Experiment("fig10", "Fig. 10: Gaussian sensor noise, distance sensors, θ_ε = 5 "
+                                "(teleporter maze, 300k steps)", tuple(
+        Setting(f"distance σ={s:g}", {"sensor": "distance", "noise": s}, "distance θ=5", s,
+                (NOISE_DISTANCE_STEPS,))
+        for s in DISTANCE_NOISE), kind="sweep", metrics=("success", "nodes", "edges"),
+                       xlabel="noise σ")
+    auto = Experiment(
+        "auto", "Beyond the paper: theta='auto' against the hand-set θ_ε (teleporter maze, 1M)",
+        _theta_sweep() + (
+            Setting("x,y θ=auto", {"sensor": "xy", "theta": "auto"}, "x,y sensors", None, CURVE),
+            Setting("distance θ=auto", {"sensor": "distance", "theta": "auto"},
+                    "distance sensors", None, CURVE)),
+        kind="sweep", metrics=("success", "nodes"), xlabel="θ_ε", panels_by_group=True)
+    return {e.name: e for e in (fig3, fig4, fig5, table1, fig6, fig7, fig8, fig9, fig10, auto)}
+
+
+#: Every experiment by name, in the order ``all`` runs them.
+EXPERIMENTS: dict[str, Experiment] = _build()
+
+
+def _scaled(steps: tuple[int, ...], scale: float) -> list[int]:
+    """Checkpoints times ``scale`` (at least 1 step each, duplicates dropped)."""
+    return sorted({max(1, round(s * scale)) for s in steps})
+
+
+def _options(overrides: dict) -> tuple[dict, dict]:
+    """``run_seed`` keyword arguments and their JSON-friendly description."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_learning_arguments(parser)
+    args = parser.parse_args([])  # the defaults of ``tgng evaluate``, read now
+    for key, value in overrides.items():
+        setattr(args, key.replace("-", "_"), value)
+    if args.theta is None:
+        args.theta = DEFAULT_THETA[args.sensor]
+    options = learning_options(args)
+    described = {k: v for k, v in options.items() if k != "constraints"}
+    described["penalties"] = dict(args.penalty)
+    return options, described
+
+
+class _Cache:
+    """Results per (options, seeds): a setting learned once serves every
+    experiment asking for a subset of its checkpoints."""
+
+    def __init__(self) -> None:
+        self._runs: dict[str, dict[int, list[SeedResult]]] = {}
+
+    def get(self, key: str, steps: list[int]) -> list[list[SeedResult]] | None:
+        by_steps = self._runs.get(key)
+        if by_steps is None or not set(steps) <= set(by_steps):
+            return None
+        n_seeds = len(next(iter(by_steps.values())))
+        return [[by_steps[s][i] for s in steps] for i in range(n_seeds)]
+
+    def put(self, key: str, steps: list[int], runs: list[list[SeedResult]]) -> None:
+        by_steps = self._runs.setdefault(key, {})
+        for j, s in enumerate(steps):
+            by_steps[s] = [run[j] for run in runs]
+
+
+def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: int = 1,
+                   scale: float = 1.0, plot: bool = True, cache: _Cache | None = None,
+                   log=sys.stderr) -> dict:
+    """Run one experiment, write its CSV, JSON and PNG into ``out``; return the JSON payload.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`EXPERIMENTS`.
+    seeds : int
+        Seeds 0 .. seeds-1 per setting (the paper: 10).
+    scale : float
+        Factor on every learning checkpoint, for quick checks (1: the paper's budget).
+    plot : bool
+        Draw ``<name>.png`` (needs matplotlib, the ``plot`` extra).
+
+    Raises
+    ------
+    KeyError
+        Unknown experiment name.
+    """
+    exp = EXPERIMENTS[name]
+    cache = cache if cache is not None else _Cache()
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    rows, summaries, table = [], [], []
+    n = len(exp.settings)
+    for i, setting in enumerate(exp.settings, 1):
+        options, described = _options(setting.options)
+        steps = _scaled(setting.steps, scale)
+        key = json.dumps([described, seeds], sort_keys=True, default=str)
+        t1 = time.perf_counter()
+        runs = cache.get(key, steps)
+        reused = runs is not None
+        if runs is None:
+            print(f"[{name} {i}/{n}] {setting.label}: {seeds} seeds × {steps[-1]:,} steps ...",
+                  file=log, flush=True)
+            runs = run_seeds(options, steps, range(seeds), jobs)
+            cache.put(key, steps, runs)
+        print(f"[{name} {i}/{n}] {setting.label}: "
+              + ("reused" if reused else f"done in {time.perf_counter() - t1:.1f} s"),
+              file=log, flush=True)
+        for j, n_steps in enumerate(steps):
+            results = [run[j] for run in runs]
+            summary = summarize(results)
+            for r in results:
+                rows.append({"experiment": name, "setting": setting.label,
+                             "group": setting.group, "x": setting.x, **r.as_dict()})
+            summaries.append({"setting": setting.label, "group": setting.group, "x": setting.x,
+                              "steps": n_steps, "options": described,
+                              **{k: {"mean": m, "sd": s} for k, (m, s) in summary.items()}})
+            if j == len(steps) - 1 or exp.kind == "curve":
+                table.append((f"{setting.label[:18]} {n_steps:>9,}", summary))
+    seconds = time.perf_counter() - t0
+    payload = {"experiment": name, "title": exp.title, "command": " ".join(sys.argv),
+               "seeds": seeds, "scale": scale, "seconds": seconds, "summary": summaries,
+               "rows": rows}
+    base = os.path.join(out, name)
+    with open(base + ".json", "w") as fh:
+        json.dump(payload, fh, indent=1, default=str)
+    with open(base + ".csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(exp.title)
+    print(format_table(table))
+    if exp.name in ("fig8",):
+        for s in summaries:
+            print(f"  {s['setting']:<18} path ratio {s['path_ratio']['mean']:.3f} ± "
+                  f"{s['path_ratio']['sd']:.3f}   +x share {s['plus_x_share']['mean']:.3f} ± "
+                  f"{s['plus_x_share']['sd']:.3f}")
+    written = [base + ".csv", base + ".json"]
+    if plot:
+        plot_experiment(exp, summaries, base + ".png")
+        written.append(base + ".png")
+    print(f"{name}: {seconds:.1f} s; wrote {', '.join(written)}")
+    return payload
+
+
+def plot_experiment(exp: Experiment, summaries: list[dict], path: str) -> None:
+    """Draw the mean ± SD of ``exp.metrics`` into ``path`` (a small PNG).
+
+    Raises
+    ------
+    RuntimeError
+        matplotlib is not installed (``pip install 'tgng[plot]'``).
+    """
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # the optional ``plot`` extra
+        raise RuntimeError("plots need matplotlib: pip install 'tgng[plot]' "
+                           "(or pass --no-plot)") from exc
+    groups = list(dict.fromkeys(s["group"] for s in summaries))
+    panels = [(m, g) for g in groups for m in exp.metrics] if exp.panels_by_group \
+        else [(m, None) for m in exp.metrics]
+    cols = len(exp.metrics)
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax, (metric, only) in zip(axes.flat, panels, strict=False):
+        for g in groups:
+            if only is not None and g != only:
+                continue
+            mine = [s for s in summaries if s["group"] == g]
+            if exp.kind == "curve":
+                xs = [s["steps"] for s in mine]
+            else:
+                last = {}
+                for s in mine:  # the last checkpoint of each setting
+                    last[s["setting"]] = s
+                mine = list(last.values())
+                refs = [s for s in mine if s["x"] is None]
+                mine = [s for s in mine if s["x"] is not None]
+                xs = [s["x"] for s in mine]
+                for s in refs:
+                    m, sd = s[metric]["mean"], s[metric]["sd"]
+                    ax.axhline(m, ls="--", color="k", lw=1, label=f"{s['setting']}: {m:.3g}")
+                    ax.axhspan(m - sd, m + sd, color="k", alpha=0.08)
+            means = [s[metric]["mean"] for s in mine]
+            sds = [s[metric]["sd"] for s in mine]
+            ax.errorbar(xs, means, yerr=sds, marker="o", ms=3, capsize=2, label=g or None)
+        if exp.kind == "curve":
+            ax.set_xscale("log")
+        if metric == "success":
+            ax.set_ylim(0, 74)
+        ax.set_xlabel(exp.xlabel)
+        ax.set_ylabel(metric.replace("_", " ") + (" (of 72)" if metric == "success" else ""))
+        if only:
+            ax.set_title(only, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    fig.suptitle(exp.title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=72)
+    plt.close(fig)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    cache = _Cache()
+    t0 = time.perf_counter()
+    for name in names:
+        run_experiment(name, seeds=args.seeds, out=args.out, jobs=args.jobs, scale=args.scale,
+                       plot=not args.no_plot, cache=cache)
+    if len(names) > 1:
+        total = time.perf_counter() - t0
+        print(f"all {len(names)} experiments: {total:.1f} s ({total / 60:.1f} min), "
+              f"{args.jobs} jobs")
+        with open(os.path.join(args.out, "all.json"), "w") as fh:
+            json.dump({"command": " ".join(sys.argv), "seconds": total, "jobs": args.jobs,
+                       "seeds": args.seeds, "scale": args.scale, "experiments": names}, fh)
+    return 0
+
+
+def _scale(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError("must be a number > 0")
+    return value
+
+
+def add_parser(subparsers) -> None:
+    """Register ``tgng experiment`` (called by :func:`tgng.cli.build_parser`)."""
+    lines = [f"  {e.name:<7} {e.title}" for e in EXPERIMENTS.values()]
+    p = subparsers.add_parser(
+        "experiment", help="reproduce a figure or table of section III",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Reproduce one experiment of section III (or all of them): learn maps "
+                    "per seed and setting, score them on the 72 start-goal pairs, write "
+                    "OUT/NAME.csv, OUT/NAME.json and OUT/NAME.png, and print mean ± SD.\n\n"
+                    "experiments:\n" + "\n".join(lines)
+                    + "\n  all     every experiment above (shared settings learned once)")
+    p.add_argument("name", choices=[*EXPERIMENTS, "all"], metavar="NAME",
+                   help="one of: " + ", ".join([*EXPERIMENTS, "all"]))
+    p.add_argument("--seeds", type=_positive_int, default=10,
+                   help="seeds 0..N-1 per setting (default: 10, as in the paper)")
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="seeds run in parallel processes (default: 1)")
+    p.add_argument("--scale", type=_scale, default=1.0,
+                   help="factor on every learning checkpoint, for quick plumbing checks: "
+                        "e.g. 0.002 turns 1,000,000 steps into 2,000 (default: 1, the paper's "
+                        "budget)")
+    p.add_argument("--no-plot", action="store_true", help="skip the PNG (no matplotlib needed)")
+    p.set_defaults(func=cmd_experiment)
