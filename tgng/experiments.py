@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import os
 import sys
+import textwrap
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +34,8 @@ from tgng.cli import (
     run_seeds,
 )
 from tgng.evaluation import SeedResult, summarize
+from tgng.world.env import _as_maze
+from tgng.world.maze import Maze
 
 __all__ = ["Setting", "Experiment", "EXPERIMENTS", "run_experiment", "add_parser"]
 
@@ -163,11 +167,15 @@ def _scaled(steps: tuple[int, ...], scale: float) -> list[int]:
     return sorted({max(1, round(s * scale)) for s in steps})
 
 
-def _options(overrides: dict) -> tuple[dict, dict]:
-    """``run_seed`` keyword arguments and their JSON-friendly description."""
-    parser = argparse.ArgumentParser(add_help=False)
-    add_learning_arguments(parser)
-    args = parser.parse_args([])  # the defaults of ``tgng evaluate``, read now
+def _options(overrides: dict, cache: _Cache | None = None) -> tuple[dict, dict]:
+    """``run_seed`` keyword arguments and their JSON-friendly description.
+
+    With a ``cache``, the defaults of ``tgng evaluate`` and the maze layouts are
+    those read when the cache was made, so one ``all`` run never mixes versions
+    of them; the description records the SHA-1 of each layout.
+    """
+    cache = cache if cache is not None else _Cache()
+    args = argparse.Namespace(**vars(cache.defaults))
     for key, value in overrides.items():
         setattr(args, key.replace("-", "_"), value)
     if args.theta is None:
@@ -175,6 +183,9 @@ def _options(overrides: dict) -> tuple[dict, dict]:
     options = learning_options(args)
     described = {k: v for k, v in options.items() if k != "constraints"}
     described["penalties"] = dict(args.penalty)
+    maze = cache.maze(options["maze"])
+    options["maze"] = maze
+    described["maze_sha1"] = hashlib.sha1(maze.to_text().encode()).hexdigest()[:12]
     return options, described
 
 
@@ -184,6 +195,16 @@ class _Cache:
 
     def __init__(self) -> None:
         self._runs: dict[str, dict[int, list[SeedResult]]] = {}
+        parser = argparse.ArgumentParser(add_help=False)
+        add_learning_arguments(parser)
+        self.defaults = parser.parse_args([])  # the defaults of ``tgng evaluate``, read now
+        self._mazes: dict[str, Maze] = {}
+
+    def maze(self, name: str) -> Maze:
+        """The layout ``name``, loaded once."""
+        if name not in self._mazes:
+            self._mazes[name] = _as_maze(name)
+        return self._mazes[name]
 
     def get(self, key: str, steps: list[int]) -> list[list[SeedResult]] | None:
         by_steps = self._runs.get(key)
@@ -226,7 +247,7 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
     rows, summaries, table = [], [], []
     n = len(exp.settings)
     for i, setting in enumerate(exp.settings, 1):
-        options, described = _options(setting.options)
+        options, described = _options(setting.options, cache)
         steps = _scaled(setting.steps, scale)
         key = json.dumps([described, seeds], sort_keys=True, default=str)
         t1 = time.perf_counter()
@@ -332,9 +353,9 @@ def plot_experiment(exp: Experiment, summaries: list[dict], path: str) -> None:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(panels):]:
         ax.set_visible(False)
-    fig.suptitle(exp.title, fontsize=9)
+    fig.suptitle(textwrap.fill(exp.title, 55 * cols), fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
