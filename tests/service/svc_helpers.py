@@ -7,7 +7,7 @@ import numpy as np
 
 
 def walk(n: int, *, seed: int = 0, start: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
-    """A random walk on a 2-D lattice of step 0.5 inside [0, 4]^2: sensors, motors, resets."""
+    """A random walk on a lattice of step 0.5 inside start + [0, 4]^2: sensors, motors, resets."""
     rng = np.random.default_rng(seed)
     moves = np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5], [0.0, -0.5]])
     pos = np.array(start, dtype=float)
@@ -16,7 +16,7 @@ def walk(n: int, *, seed: int = 0, start: tuple[float, float] = (0.0, 0.0)) -> d
         while True:
             mv = moves[rng.integers(4)]
             nxt = pos + mv
-            if np.all((nxt >= 0) & (nxt <= 4)):
+            if np.all((nxt >= start) & (nxt <= np.add(start, 4))):
                 break
         pos = nxt
         sensors.append(pos.copy())

@@ -1,0 +1,289 @@
+"""POST locate, plan and act: the library's answers, on the current version, with clear errors."""
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from svc_helpers import as_observations, assert_problem, new_map, walk
+
+import service.planning
+from tgng.controller import control_motor
+from tgng.graph import SensorimotorGraph
+from tgng.learner import TGNG
+from tgng.planner import Constraints, goal_activation, plan
+from tgng.world import explore
+
+
+@pytest.fixture(scope="module")
+def teleport() -> dict:
+    """A short exploration of the teleporter maze, and the library's map of it."""
+    tr = explore("teleport", 3000, seed=7)
+    stream = {"sensors": tr.sensors, "motors": tr.motors, "resets": tr.resets}
+    model = TGNG().partial_fit(tr.sensors, tr.motors, resets=tr.resets)
+    return {"stream": stream, "graph": model.graph()}
+
+
+@pytest.fixture
+def teleport_map(client: TestClient, teleport: dict) -> int:
+    map_id = new_map(client, "teleport")
+    for lo in range(0, 3000, 1000):
+        obs = as_observations(teleport["stream"], lo, lo + 1000)
+        # The test app accepts at most 500 observations per request.
+        for half in (obs[:500], obs[500:]):
+            r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": half})
+            assert r.status_code == 200, r.text
+    return map_id
+
+
+def _far_apart(graph: SensorimotorGraph) -> tuple[int, int]:
+    """Two nodes far apart in sensor space."""
+    d = np.linalg.norm(graph.nodes[:, None] - graph.nodes[None], axis=2)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    return int(i), int(j)
+
+
+def test_plan_equals_library_plan(client: TestClient, teleport: dict, teleport_map: int) -> None:
+    graph = teleport["graph"]
+    start, goal = _far_apart(graph)
+    for constraints, body in [
+        (None, {}),
+        (
+            Constraints(direction_penalties={"+x": 0.5, "-1": 0.2}),
+            {"direction_penalties": {"+x": 0.5, "-1": 0.2}},
+        ),
+        (Constraints(effort=0.01), {"effort": 0.01}),
+    ]:
+        r = client.post(
+            f"/v1/maps/{teleport_map}/plan",
+            json={
+                "start": {"node": start},
+                "goal": {"node": goal},
+                "constraints": body,
+                "gamma": 0.8,
+            },
+        )
+        assert r.status_code == 200, r.text
+        got = r.json()
+        want = plan(graph, start, goal, constraints, gamma=0.8)
+        assert got["nodes"] == want.nodes
+        assert got["motors"] == want.motors.tolist()
+        assert got["cost"] == want.cost and got["activation"] == want.activation
+        assert got["length"] == want.length and got["hops"] == want.hops
+        assert got["prototypes"] == graph.nodes[want.nodes].tolist()
+        assert (got["start_node"], got["goal_node"]) == (start, goal)
+
+
+def test_plan_from_sensor_readings(client: TestClient, teleport: dict, teleport_map: int) -> None:
+    graph = teleport["graph"]
+    start, goal = _far_apart(graph)
+    near_start = (graph.nodes[start] + 0.01).tolist()
+    r = client.post(
+        f"/v1/maps/{teleport_map}/plan",
+        json={"start": {"sensor": near_start}, "goal": {"sensor": graph.nodes[goal].tolist()}},
+    )
+    assert r.status_code == 200, r.text
+    assert r.json()["nodes"] == plan(graph, start, goal).nodes
+
+
+def test_plan_unreachable_reasons(client: TestClient) -> None:
+    # Two episodes far apart: nothing links them.
+    a, b = walk(40, seed=1), walk(40, seed=2, start=(20.0, 20.0))
+    map_id = new_map(client)
+    client.post(f"/v1/maps/{map_id}/observations", json={"observations": as_observations(a)})
+    client.post(f"/v1/maps/{map_id}/observations", json={"observations": as_observations(b)})
+    body = {"start": {"sensor": [0.0, 0.0]}, "goal": {"sensor": [22.0, 22.0]}}
+    problem = assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), 422, "unreachable")
+    assert problem["reason"] == "map"
+    goal = client.post(f"/v1/maps/{map_id}/locate", json={"sensor": [2.0, 2.0]}).json()
+    goal_node, center = goal["matches"][0]["node"], goal["matches"][0]["prototype"]
+    assert goal_node != 0
+    body = {
+        "start": {"sensor": [0.0, 0.0]},
+        "goal": {"node": goal_node},
+        "constraints": {"avoid_regions": [{"center": center, "radius": 0.01}]},
+    }
+    problem = assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), 422, "unreachable")
+    assert problem["reason"] == "constraints"
+    body["constraints"] = {"avoid_nodes": [goal_node]}
+    problem = assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), 422, "unreachable")
+    assert problem["reason"] == "constraints"
+    body = {"sensor": [0.0, 0.0], "goal": {"node": goal_node}, "constraints": body["constraints"]}
+    problem = assert_problem(client.post(f"/v1/maps/{map_id}/act", json=body), 422, "unreachable")
+    assert problem["reason"] == "constraints"
+    body = {"sensor": [0.0, 0.0], "goal": {"sensor": [22.0, 22.0]}}
+    problem = assert_problem(client.post(f"/v1/maps/{map_id}/act", json=body), 422, "unreachable")
+    assert problem["reason"] == "map"
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "code"),
+    [
+        ({"start": {"node": 0}, "goal": {"node": 10**6}}, 422, "unknown_node"),
+        ({"start": {"node": 0}, "goal": {"sensor": [1.0]}}, 422, "dimension_mismatch"),
+        ({"start": {"node": 0}, "goal": {"node": 1, "sensor": [0, 0]}}, 422, "invalid_request"),
+        ({"start": {}, "goal": {"node": 1}}, 422, "invalid_request"),
+        ({"start": {"node": -1}, "goal": {"node": 1}}, 422, "invalid_request"),
+        ({"start": {"node": 0}, "goal": {"node": 1}, "gamma": 1.0}, 422, "invalid_request"),
+        ({"start": {"node": 0}, "goal": {"node": 1}, "gamma": 0}, 422, "invalid_request"),
+        (
+            {
+                "start": {"node": 0},
+                "goal": {"node": 1},
+                "constraints": {"direction_penalties": {"+z": 0.5}},
+            },
+            422,
+            "invalid_request",
+        ),
+        (
+            {
+                "start": {"node": 0},
+                "goal": {"node": 1},
+                "constraints": {"direction_penalties": {"+5": 0.5}},
+            },
+            422,
+            "invalid_constraints",
+        ),
+        (
+            {
+                "start": {"node": 0},
+                "goal": {"node": 1},
+                "constraints": {"direction_penalties": {"+x": 1.5}},
+            },
+            422,
+            "invalid_request",
+        ),
+        (
+            {"start": {"node": 0}, "goal": {"node": 1}, "constraints": {"avoid_nodes": [10**6]}},
+            422,
+            "unknown_node",
+        ),
+        (
+            {
+                "start": {"node": 0},
+                "goal": {"node": 1},
+                "constraints": {"avoid_regions": [{"center": [0.0], "radius": 1}]},
+            },
+            422,
+            "dimension_mismatch",
+        ),
+        (
+            {
+                "start": {"node": 0},
+                "goal": {"node": 1},
+                "constraints": {"avoid_regions": [{"center": [0.0, 0], "radius": -1}]},
+            },
+            422,
+            "invalid_request",
+        ),
+        (
+            {"start": {"node": 0}, "goal": {"node": 1}, "constraints": {"effort": -1}},
+            422,
+            "invalid_request",
+        ),
+    ],
+)
+def test_plan_rejects_bad_requests(client: TestClient, body: dict, status: int, code: str) -> None:
+    map_id = new_map(client)
+    client.post(f"/v1/maps/{map_id}/observations", json={"observations": as_observations(walk(50))})
+    assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), status, code)
+
+
+def test_empty_map(client: TestClient) -> None:
+    map_id = new_map(client)
+    assert_problem(
+        client.post(f"/v1/maps/{map_id}/locate", json={"sensor": [0, 0]}), 409, "map_empty"
+    )
+    body = {"start": {"node": 0}, "goal": {"node": 0}}
+    assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), 409, "map_empty")
+    body = {"sensor": [0, 0], "goal": {"node": 0}}
+    assert_problem(client.post(f"/v1/maps/{map_id}/act", json=body), 409, "map_empty")
+
+
+def test_locate(client: TestClient, teleport: dict, teleport_map: int) -> None:
+    nodes = teleport["graph"].nodes
+    x = (nodes[3] + 0.05).tolist()
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": x, "k": 4})
+    assert r.status_code == 200
+    body = r.json()
+    d = np.linalg.norm(nodes - np.array(x), axis=1)
+    order = np.argsort(d, kind="stable")[:4]
+    assert [m["node"] for m in body["matches"]] == order.tolist()
+    assert np.allclose([m["distance"] for m in body["matches"]], d[order])
+    assert body["matches"][0]["prototype"] == nodes[order[0]].tolist()
+    radius = float(d[order[1]]) + 1e-9
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": x, "k": 4, "radius": radius})
+    assert [m["node"] for m in r.json()["matches"]] == order[:2].tolist()
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": x, "k": 10**6})
+    assert_problem(r, 422, "invalid_request")
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": [0.0], "k": 1})
+    assert_problem(r, 422, "dimension_mismatch")
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": [0.0, "1"]})
+    assert_problem(r, 422, "invalid_request")
+    r = client.post(f"/v1/maps/{teleport_map}/locate", json={"sensor": [0.0, 1], "k": 0})
+    assert_problem(r, 422, "invalid_request")
+    r = client.post(
+        f"/v1/maps/{teleport_map}/locate",
+        content=b'{"sensor": [NaN, 0]}',
+        headers={"content-type": "application/json"},
+    )
+    assert 400 <= r.status_code < 500
+
+
+def test_act_equals_library_controller(
+    client: TestClient, teleport: dict, teleport_map: int
+) -> None:
+    graph = teleport["graph"]
+    start, goal = _far_apart(graph)
+    a = goal_activation(graph, goal)
+    sensor = (graph.nodes[start] + 0.01).tolist()
+    for mode in ("weighted", "best"):
+        r = client.post(
+            f"/v1/maps/{teleport_map}/act",
+            json={"sensor": sensor, "goal": {"node": goal}, "mode": mode},
+        )
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["node"] == start and body["goal_node"] == goal and not body["at_goal"]
+        assert body["motor"] == control_motor(graph, a, start, mode=mode).tolist()
+        assert body["activation"] == float(a[start])
+    r = client.post(
+        f"/v1/maps/{teleport_map}/act",
+        json={"sensor": graph.nodes[goal].tolist(), "goal": {"node": goal}},
+    )
+    assert r.json()["at_goal"] and r.json()["motor"] == [0.0, 0.0]
+    r = client.post(
+        f"/v1/maps/{teleport_map}/act",
+        json={"sensor": sensor, "goal": {"node": goal}, "mode": "fastest"},
+    )
+    assert_problem(r, 422, "invalid_request")
+
+
+def test_act_reuses_the_plan_until_the_map_changes(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = []
+    real = service.planning.goal_activation
+
+    def counting(*args, **kwargs):
+        calls.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(service.planning, "goal_activation", counting)
+    stream = walk(120, seed=9)
+    map_id = new_map(client)
+    obs = as_observations(stream)
+    client.post(f"/v1/maps/{map_id}/observations", json={"observations": obs[:100]})
+    body = {"sensor": [0.0, 0.0], "goal": {"sensor": [4.0, 4.0]}, "constraints": {"effort": 0.0}}
+    first = client.post(f"/v1/maps/{map_id}/act", json=body).json()
+    for x in ([0.5, 0.0], [1.0, 0.0], [0.0, 0.5]):
+        r = client.post(f"/v1/maps/{map_id}/act", json={**body, "sensor": x})
+        assert r.status_code == 200
+    plan_body = {"start": {"node": 0}, "goal": body["goal"]}
+    assert client.post(f"/v1/maps/{map_id}/plan", json=plan_body).status_code == 200
+    assert len(calls) == 1
+    client.post(f"/v1/maps/{map_id}/act", json={**body, "constraints": {"effort": 0.001}})
+    assert len(calls) == 2
+    r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": obs[100:]})
+    assert r.json()["version"] == first["version"] + 1
+    again = client.post(f"/v1/maps/{map_id}/act", json=body).json()
+    assert again["version"] == first["version"] + 1
+    assert len(calls) == 3
