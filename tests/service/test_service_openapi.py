@@ -1,0 +1,41 @@
+"""The committed OpenAPI document is what the app serves; operationIds are stable."""
+
+import json
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+
+from service.openapi import OPENAPI_PATH, render
+
+EXPECTED_OPERATIONS = {
+    "health",
+    "read_status",
+    "create_map",
+    "list_maps",
+    "read_map",
+    "delete_map",
+    "ingest_observations",
+    "locate",
+    "plan",
+    "act",
+    "read_snapshot",
+    "import_map",
+}
+
+
+def test_committed_spec_matches_the_app(client: TestClient) -> None:
+    served = client.get("/openapi.json").json()
+    committed = json.loads(Path(OPENAPI_PATH).read_text())
+    assert committed == served, "run `python -m service.openapi` and commit openapi/openapi.json"
+    assert Path(OPENAPI_PATH).read_text() == render()
+
+
+def test_operation_ids_are_route_names(client: TestClient) -> None:
+    spec = client.get("/openapi.json").json()
+    ids = [op["operationId"] for path in spec["paths"].values() for op in path.values()]
+    assert len(ids) == len(set(ids))
+    assert set(ids) == EXPECTED_OPERATIONS
+    schemas = spec["components"]["schemas"]
+    assert {"Observation", "ObservationBatch", "TGNGParams", "PlanRequest"} <= set(schemas)
+    params = schemas["TGNGParams"]["properties"]
+    assert params["theta"]["default"] == 0.4 and params["theta"]["description"]

@@ -1,0 +1,164 @@
+"""Snapshots: exact JSON round trip through import, GraphML and GeoJSON exports."""
+
+import io
+import json
+
+import networkx as nx
+import pytest
+from fastapi.testclient import TestClient
+from svc_helpers import as_observations, assert_problem, library_snapshot, new_map, walk
+
+from tgng.learner import TGNG
+
+JSON = {"content-type": "application/json"}
+
+
+@pytest.fixture
+def learned(client: TestClient) -> tuple[int, dict]:
+    stream = walk(160, seed=11)
+    map_id = new_map(client, "snap", theta=0.3)
+    obs = as_observations(stream, 0, 100)
+    r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": obs})
+    assert r.status_code == 200
+    return map_id, stream
+
+
+def test_json_snapshot_is_node_link_data(client: TestClient, learned: tuple[int, dict]) -> None:
+    map_id, stream = learned
+    r = client.get(f"/v1/maps/{map_id}/snapshot?format=json")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/json")
+    assert r.headers["x-map-version"] == "2"
+    data = r.json()
+    assert data == library_snapshot("snap", {k: v[:100] for k, v in stream.items()}, theta=0.3)
+    g = nx.node_link_graph(data, edges="edges")
+    model = TGNG(theta=0.3).partial_fit(
+        stream["sensors"][:100], stream["motors"][:100], resets=stream["resets"][:100]
+    )
+    want = model.graph().to_networkx()
+    assert g.is_directed() and sorted(g.edges) == sorted(want.edges)
+    assert all(g.nodes[n]["prototype"] == want.nodes[n]["prototype"] for n in want.nodes)
+    assert all(g.edges[e] == want.edges[e] for e in want.edges)
+    assert data["graph"]["params"] == model.get_params()
+    assert data["graph"]["learner"]["n_steps"] == 100
+
+
+def test_round_trip_and_continued_learning(client: TestClient, learned: tuple[int, dict]) -> None:
+    map_id, stream = learned
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    r = client.post("/v1/maps/import", content=snap, headers=JSON)
+    assert r.status_code == 201, r.text
+    copy = r.json()
+    assert r.headers["location"] == f"/v1/maps/{copy['id']}"
+    original = client.get(f"/v1/maps/{map_id}").json()
+    for key in ("name", "sensor_dim", "motor_dim", "params", "nodes", "edges", "steps"):
+        assert copy[key] == original[key]
+    assert client.get(f"/v1/maps/{copy['id']}/snapshot").content == snap
+    rest = {"observations": as_observations(stream, 100)}
+    for target in (map_id, copy["id"]):
+        assert client.post(f"/v1/maps/{target}/observations", json=rest).status_code == 200
+    after = client.get(f"/v1/maps/{map_id}/snapshot").content
+    assert client.get(f"/v1/maps/{copy['id']}/snapshot").content == after
+    assert json.loads(after) == library_snapshot("snap", stream, 100, theta=0.3)
+
+
+def test_empty_map_round_trip(client: TestClient) -> None:
+    map_id = new_map(client, "empty")
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    r = client.post("/v1/maps/import", content=snap, headers=JSON)
+    assert r.status_code == 201
+    assert client.get(f"/v1/maps/{r.json()['id']}/snapshot").content == snap
+
+
+def test_graphml(client: TestClient, learned: tuple[int, dict]) -> None:
+    map_id, _ = learned
+    r = client.get(f"/v1/maps/{map_id}/snapshot?format=graphml")
+    assert r.status_code == 200 and "graphml" in r.headers["content-type"]
+    g = nx.read_graphml(io.BytesIO(r.content))
+    data = client.get(f"/v1/maps/{map_id}/snapshot").json()
+    assert g.number_of_nodes() == len(data["nodes"])
+    assert g.number_of_edges() == len(data["edges"])
+    node = data["nodes"][1]
+    assert [g.nodes[str(node["id"])]["p0"], g.nodes[str(node["id"])]["p1"]] == node["prototype"]
+    edge = data["edges"][0]
+    attrs = g.edges[str(edge["source"]), str(edge["target"])]
+    assert attrs["experience"] == edge["experience"]
+    assert [attrs["m0"], attrs["m1"]] == edge["motor"]
+
+
+def test_geojson(client: TestClient, learned: tuple[int, dict]) -> None:
+    map_id, _ = learned
+    r = client.get(f"/v1/maps/{map_id}/snapshot?format=geojson")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/geo+json")
+    fc = r.json()
+    data = client.get(f"/v1/maps/{map_id}/snapshot").json()
+    points = [f for f in fc["features"] if f["geometry"]["type"] == "Point"]
+    lines = [f for f in fc["features"] if f["geometry"]["type"] == "LineString"]
+    assert fc["type"] == "FeatureCollection"
+    assert [p["geometry"]["coordinates"] for p in points] == [n["prototype"] for n in data["nodes"]]
+    assert len(lines) == len(data["edges"])
+    first = lines[0]
+    src, dst = first["properties"]["source"], first["properties"]["target"]
+    assert first["geometry"]["coordinates"] == [
+        data["nodes"][src]["prototype"],
+        data["nodes"][dst]["prototype"],
+    ]
+
+
+def test_geojson_needs_two_dimensions(client: TestClient) -> None:
+    map_id = new_map(client, sensor_dim=3)
+    assert_problem(
+        client.get(f"/v1/maps/{map_id}/snapshot?format=geojson"), 422, "not_two_dimensional"
+    )
+    assert_problem(client.get(f"/v1/maps/{map_id}/snapshot?format=csv"), 422, "invalid_request")
+
+
+def _mutations(data: dict) -> list[tuple[str, dict]]:
+    out = []
+
+    def variant(name: str, fn) -> None:
+        d = json.loads(json.dumps(data))
+        fn(d)
+        out.append((name, d))
+
+    variant("format", lambda d: d["graph"].update(format="other"))
+    variant("name", lambda d: d["graph"].update(name=""))
+    variant("dims", lambda d: d["graph"].update(sensor_dim=0))
+    variant("params", lambda d: d["graph"]["params"].update(delta=5.0))
+    variant("unknown param", lambda d: d["graph"]["params"].update(colour=1))
+    variant("node ids", lambda d: d["nodes"].reverse())
+    variant("prototype", lambda d: d["nodes"][0].update(prototype=[1.0]))
+    variant("prototype type", lambda d: d["nodes"][0].update(prototype=["a", 1.0]))
+    variant("edges list", lambda d: d["edges"].pop())
+    variant("learner edges", lambda d: d["graph"]["learner"]["edges"][0].reverse())
+    variant("learner edge range", lambda d: d["graph"]["learner"]["edges"].append([0, 9999]))
+    variant("experience", lambda d: d["graph"]["learner"]["experience"].pop())
+    variant("age", lambda d: d["graph"]["learner"].update(age=[]))
+    variant("winner", lambda d: d["graph"]["learner"].update(previous_winner=10**6))
+    variant("steps", lambda d: d["graph"]["learner"].update(n_steps=-1))
+    variant("error", lambda d: d["graph"]["learner"].update(error="x"))
+    variant("version", lambda d: d["graph"]["learner"].update(version=99))
+    variant("no graph", lambda d: d.pop("graph"))
+    return out
+
+
+def test_import_rejects_invalid_snapshots(client: TestClient, learned: tuple[int, dict]) -> None:
+    map_id, _ = learned
+    data = client.get(f"/v1/maps/{map_id}/snapshot").json()
+    count = client.get("/v1/maps").json()["count"]
+    for name, bad in _mutations(data):
+        r = client.post("/v1/maps/import", content=json.dumps(bad), headers=JSON)
+        assert r.status_code == 422, (name, r.text)
+        assert r.json()["code"] in ("invalid_snapshot", "invalid_request"), name
+    assert_problem(
+        client.post("/v1/maps/import", content=b"[1,", headers=JSON), 400, "malformed_json"
+    )
+    text = json.dumps(data).replace('"error":', '"error":NaN,"_":', 1)
+    assert_problem(
+        client.post("/v1/maps/import", content=text, headers=JSON), 400, "malformed_json"
+    )
+    r = client.post("/v1/maps/import", content=b"{}", headers={"content-type": "text/plain"})
+    assert_problem(r, 415, "unsupported_media_type")
+    assert_problem(
+        client.post("/v1/maps/import", content=b"[]", headers=JSON), 422, "invalid_snapshot"
+    )
+    assert client.get("/v1/maps").json()["count"] == count
