@@ -1,0 +1,142 @@
+"""Many clients: serialised ingests per map, consistent readers, several workers on one database."""
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import numpy as np
+import pytest
+from sqlalchemy import create_engine, text
+from svc_helpers import as_observations, library_snapshot, new_map, walk
+
+
+def _batches(n_batches: int, size: int) -> list[list[dict]]:
+    """Independent episodes (each starts with a reset), so any order is a valid stream."""
+    return [as_observations(walk(size, seed=100 + i)) for i in range(n_batches)]
+
+
+def _stream(batches: list[list[dict]]) -> dict:
+    """The arrays of batches concatenated."""
+    flat = [o for b in batches for o in b]
+    return {
+        "sensors": np.array([o["sensor"] for o in flat]),
+        "motors": np.array([o["motor"] or [0.0, 0.0] for o in flat]),
+        "resets": np.array([o["reset"] for o in flat]),
+    }
+
+
+def test_concurrent_ingests_into_one_map_sum_exactly(http: httpx.Client, live_url: str) -> None:
+    map_id = new_map(http, "c")
+    batches = _batches(16, 40)
+    results: list[dict] = []
+    lock = threading.Lock()
+
+    def send(batch: list[dict]) -> None:
+        with httpx.Client(base_url=live_url, timeout=120) as c:
+            r = c.post(f"/v1/maps/{map_id}/observations", json={"observations": batch})
+            assert r.status_code == 200, r.text
+            with lock:
+                results.append({"version": r.json()["version"], "batch": batch})
+
+    with ThreadPoolExecutor(max_workers=6) as pool:
+        list(pool.map(send, batches))
+    assert sorted(r["version"] for r in results) == list(range(2, 18))
+    final = http.get(f"/v1/maps/{map_id}").json()
+    assert final["steps"] == 16 * 40 and final["version"] == 17
+    # The map is exactly the batches learned one after the other, in commit order.
+    ordered = [r["batch"] for r in sorted(results, key=lambda r: r["version"])]
+    stream = _stream(ordered)
+    cuts = [40 * i for i in range(1, 16)]
+    assert http.get(f"/v1/maps/{map_id}/snapshot").json() == library_snapshot("c", stream, *cuts)
+
+
+def test_readers_see_whole_versions_only(http: httpx.Client, live_url: str) -> None:
+    map_id = new_map(http, "r")
+    batches = _batches(12, 40)
+    first = http.post(f"/v1/maps/{map_id}/observations", json={"observations": batches[0]})
+    nodes_at = {first.json()["version"]: first.json()["nodes"]}
+    done = threading.Event()
+    seen: list[tuple[int, int]] = []
+
+    def read() -> None:
+        with httpx.Client(base_url=live_url, timeout=120) as c:
+            last = 0
+            while not done.is_set():
+                r = c.post(f"/v1/maps/{map_id}/locate", json={"sensor": [1.0, 1.0], "k": 1000})
+                assert r.status_code == 200, r.text
+                body = r.json()
+                assert body["version"] >= last  # versions never go backwards for a reader
+                last = body["version"]
+                seen.append((body["version"], len(body["matches"])))
+
+    readers = [threading.Thread(target=read) for _ in range(3)]
+    for t in readers:
+        t.start()
+    try:
+        for batch in batches[1:]:
+            r = http.post(f"/v1/maps/{map_id}/observations", json={"observations": batch})
+            assert r.status_code == 200
+            nodes_at[r.json()["version"]] = r.json()["nodes"]
+            after = http.post(f"/v1/maps/{map_id}/locate", json={"sensor": [0.0, 0.0]})
+            assert after.json()["version"] >= r.json()["version"]
+    finally:
+        done.set()
+        for t in readers:
+            t.join()
+    assert seen
+    # Every answer shows all the nodes of its version and none of a later one.
+    assert all(nodes_at[v] == n for v, n in seen)
+
+
+def test_workers_share_the_newest_version(make_client) -> None:
+    a, b = make_client(), make_client()  # two workers: separate caches, one database
+    batches = _batches(4, 50)
+    map_id = new_map(a, "w")
+    for i, (writer, reader) in enumerate([(a, b), (b, a), (a, b), (a, a)]):
+        r = writer.post(f"/v1/maps/{map_id}/observations", json={"observations": batches[i]})
+        assert r.status_code == 200, r.text
+        v = r.json()["version"]
+        for worker in (a, b):
+            got = worker.post(f"/v1/maps/{map_id}/locate", json={"sensor": [0.0, 0.0]})
+            assert got.json()["version"] >= v
+            plan = worker.post(
+                f"/v1/maps/{map_id}/plan",
+                json={"start": {"sensor": [0.0, 0.0]}, "goal": {"sensor": [4.0, 4.0]}},
+            )
+            assert plan.status_code in (200, 422) and plan.json()["version"] >= v
+        assert reader.get(f"/v1/maps/{map_id}").json()["version"] == v
+    stream = _stream(batches)
+    want = library_snapshot("w", stream, 50, 100, 150)
+    assert a.get(f"/v1/maps/{map_id}/snapshot").json() == want
+    assert b.get(f"/v1/maps/{map_id}/snapshot").json() == want
+
+
+def test_other_maps_do_not_wait_for_a_locked_map(
+    backend: str, database_url: str, http: httpx.Client, live_url: str
+) -> None:
+    if backend != "postgresql":
+        pytest.skip("SQLite has one writer per database: ingests into different maps serialise")
+    locked, free = new_map(http, "locked"), new_map(http, "free")
+    obs = as_observations(walk(20))
+    engine = create_engine(database_url)
+    result: dict = {}
+
+    def blocked_ingest() -> None:
+        with httpx.Client(base_url=live_url, timeout=120) as c:
+            result["r"] = c.post(f"/v1/maps/{locked}/observations", json={"observations": obs})
+
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT id FROM maps WHERE id = :i FOR UPDATE"), {"i": locked})
+            waiter = threading.Thread(target=blocked_ingest)
+            waiter.start()
+            r = http.post(f"/v1/maps/{free}/observations", json={"observations": obs}, timeout=20)
+            assert r.status_code == 200  # the other map's ingest went through meanwhile
+            assert http.get(f"/v1/maps/{locked}").json()["steps"] == 0  # readers not blocked
+            waiter.join(timeout=1.0)
+            assert waiter.is_alive()  # the locked map's writer is waiting for the lock
+            conn.rollback()
+        waiter.join(timeout=60)
+        assert result["r"].status_code == 200 and result["r"].json()["steps"] == 20
+    finally:
+        engine.dispose()
