@@ -120,12 +120,6 @@ class Constraints:
         if not (math.isfinite(self.effort) and self.effort >= 0):
             raise ValueError(f"effort must be a finite number >= 0, got {self.effort!r}")
 
-    @property
-    def is_empty(self) -> bool:
-        """True if these constraints change nothing."""
-        penalised = any(self.direction_penalties.values())
-        return not penalised and not self.avoid_nodes and not self.effort
-
 
 @dataclass(frozen=True)
 class Plan:
