@@ -262,24 +262,28 @@ def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, de
         nc += 1
     for k in range(nc):
         delta_d[k] = _dist(W, cand[k], x) - _dist(W, cand[k], prev_x)
-    # Total weight over existing edges a-b (a left, b approached) and the winner pair.
-    total = 0.0
-    for ia in range(nc):
-        if delta_d[ia] <= 0.0:
-            continue
-        a = cand[ia]
-        for ib in range(nc):
-            if delta_d[ib] >= 0.0:
-                continue
-            b = cand[ib]
-            if (a == s2 and b == s1) or _find_edge(adj, adj_edge, degree, a, b) >= 0:
-                total += delta_d[ia] * -delta_d[ib]
+    total = _share_pairs(cand, nc, delta_d, s1, s2, 0.0, motor, beta_m, adj, adj_edge, degree,
+                         ends, exp, mv, age, counts)
     if total <= 0.0:
         e = _find_edge(adj, adj_edge, degree, s2, s1)
         if e < 0:
             e = _add_edge(counts, ends, adj, adj_edge, degree, s2, s1)
         _update_directed(ends, exp, mv, age, e, s2, motor, 1.0, beta_m)
         return
+    _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge, degree,
+                 ends, exp, mv, age, counts)
+
+
+@numba.njit(cache=True)
+def _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge, degree,
+                 ends, exp, mv, age, counts):
+    """Sum the weights Delta_a (-Delta_b) of the pairs a -> b to update (total = 0), or
+    update each with frac = weight / total (total > 0); returns the sum.
+
+    A pair is an existing edge between a left node a and an approached node b, or the
+    winner pair s2 -> s1, whose edge is created when it is first updated.
+    """
+    weight_sum = 0.0
     for ia in range(nc):
         if delta_d[ia] <= 0.0:
             continue
@@ -289,9 +293,13 @@ def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, de
                 continue
             b = cand[ib]
             e = _find_edge(adj, adj_edge, degree, a, b)
-            if e < 0:
-                if not (a == s2 and b == s1):
-                    continue
-                e = _add_edge(counts, ends, adj, adj_edge, degree, a, b)
-            frac = delta_d[ia] * -delta_d[ib] / total
-            _update_directed(ends, exp, mv, age, e, a, motor, frac, beta_m)
+            winners = a == s2 and b == s1
+            if e < 0 and not winners:
+                continue
+            w = delta_d[ia] * -delta_d[ib]
+            weight_sum += w
+            if total > 0.0:
+                if e < 0:
+                    e = _add_edge(counts, ends, adj, adj_edge, degree, a, b)
+                _update_directed(ends, exp, mv, age, e, a, motor, w / total, beta_m)
+    return weight_sum
