@@ -54,7 +54,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         factory = db.make_sessionmaker(engine)
         app.state.engine = engine
         app.state.sessionmaker = factory
-        app.state.snapshots = SnapshotCache(factory, settings.plan_cache_size)
+        app.state.snapshots = SnapshotCache(engine, factory, settings.plan_cache_size)
         app.state.learners = LearnerCache()
         try:
             yield

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from service import store
@@ -72,7 +73,10 @@ def build_view(
 class SnapshotCache:
     """The newest view of each map this process has seen, replaced atomically."""
 
-    def __init__(self, factory: sessionmaker[Session], cache_size: int = 256) -> None:
+    def __init__(
+        self, engine: Engine, factory: sessionmaker[Session], cache_size: int = 256
+    ) -> None:
+        self._versions = store.version_reader(engine)
         self._factory = factory
         self._cache_size = cache_size
         self._views: dict[int, SnapshotView] = {}
@@ -99,10 +103,9 @@ class SnapshotCache:
         with self._lock:
             self._views.pop(map_id, None)
 
-    def get(self, session: Session, map_id: int) -> SnapshotView:
+    def get(self, map_id: int) -> SnapshotView:
         """The view of the map's newest committed version (404 if there is no such map)."""
-        version = store.current_version(session, map_id)
-        session.rollback()  # end the read transaction: a rebuild reads in its own
+        version = store.read_version(self._versions, map_id)
         if version is None:
             self.evict(map_id)
             raise store.not_found(map_id)

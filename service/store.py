@@ -7,7 +7,7 @@ SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
 from typing import Any
 
 import numpy as np
-from sqlalchemy import bindparam, delete, func, insert, select, update
+from sqlalchemy import Connection, Engine, bindparam, delete, func, insert, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.errors import ProblemError
@@ -70,9 +70,20 @@ def lock_map(session: Session, map_id: int) -> Map:
     return row
 
 
-def current_version(session: Session, map_id: int) -> int | None:
+def current_version(session: Session | Connection, map_id: int) -> int | None:
     """The map's committed version (one primary-key lookup), or None if it does not exist."""
     return session.execute(select(Map.version).where(Map.id == map_id)).scalar_one_or_none()
+
+
+def version_reader(engine: Engine) -> Engine:
+    """The engine for version checks: autocommit, so a check is one statement, no BEGIN."""
+    return engine.execution_options(isolation_level="AUTOCOMMIT")
+
+
+def read_version(engine: Engine, map_id: int) -> int | None:
+    """:func:`current_version` on a pooled autocommit connection of :func:`version_reader`."""
+    with engine.connect() as conn:
+        return current_version(conn, map_id)
 
 
 def count_maps(session: Session) -> int:

@@ -12,8 +12,10 @@ from service.learner import LearnerCache
 from service.models import Map
 from service.snapshots import SnapshotCache, SnapshotView
 
+# Dependencies that do no I/O are async, so FastAPI calls them without a thread hop.
 
-def get_app_settings(request: Request) -> Settings:
+
+async def get_app_settings(request: Request) -> Settings:
     """The settings the app was built with."""
     return request.app.state.settings
 
@@ -24,12 +26,12 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_snapshots(request: Request) -> SnapshotCache:
+async def get_snapshots(request: Request) -> SnapshotCache:
     """The process's cache of map views."""
     return request.app.state.snapshots
 
 
-def get_learners(request: Request) -> LearnerCache:
+async def get_learners(request: Request) -> LearnerCache:
     """The process's cache of learners."""
     return request.app.state.learners
 
@@ -46,9 +48,9 @@ def get_map_row(session: SessionDep, map_id: MapId) -> Map:
     return store.get_map(session, map_id)
 
 
-def get_view(session: SessionDep, snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
+def get_view(snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
     """The immutable view of the map's newest committed version, or 404."""
-    return snapshots.get(session, map_id)
+    return snapshots.get(map_id)
 
 
 MapDep = Annotated[Map, Depends(get_map_row)]

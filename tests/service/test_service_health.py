@@ -1,5 +1,6 @@
 """GET /health and GET /v1/status."""
 
+import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine
 from svc_helpers import assert_problem, new_map
@@ -13,9 +14,11 @@ def test_health_ok(client: TestClient) -> None:
     assert r.json() == {"status": "ok", "database": "ok"}
 
 
-def test_health_503_when_database_unreachable(client: TestClient) -> None:
+def test_health_503_when_database_unreachable(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
     dead = create_engine("postgresql+psycopg://nobody@127.0.0.1:1/none", pool_pre_ping=False)
-    client.app.state.sessionmaker = db.make_sessionmaker(dead)
+    monkeypatch.setattr(client.app.state, "engine", dead)
     assert_problem(client.get("/health"), 503, "database_unavailable")
 
 

@@ -3,7 +3,7 @@
 import platform
 from importlib import metadata
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, status
 from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
@@ -17,10 +17,11 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=HealthPublic)
-def health(session: SessionDep) -> HealthPublic:
+def health(request: Request) -> HealthPublic:
     """Answer 200 when the database answers, else 503."""
     try:
-        session.execute(text("SELECT 1"))
+        with request.app.state.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
     except SQLAlchemyError as exc:
         raise ProblemError(
             status.HTTP_503_SERVICE_UNAVAILABLE,
