@@ -163,3 +163,10 @@ def test_explore_visits_every_free_block_within_footnote_3_budget():
     traj = explore(maze, 30_000, seed=0)
     visited = {maze.block_of(x, y) for x, y in traj.positions}
     assert visited == {tuple(b) for b in maze.free_blocks()}
+
+
+def test_layout_text_round_trip():
+    maze = Maze.load("teleport")
+    again = Maze.from_text(maze.to_text())
+    assert np.array_equal(again.grid, maze.grid)
+    assert np.array_equal(again.exits, maze.exits, equal_nan=True)

@@ -238,6 +238,13 @@ class Maze:
         free = len(self.free_blocks())
         return f"Maze({self.name!r}, {H}x{W}, free={free}, teleporter_pairs={n_tel})"
 
+    def to_text(self) -> str:
+        """The layout as text that :meth:`from_text` reads (teleporter letters renumbered)."""
+        chars = np.where(self.grid == WALL, "#", ".").astype(object)
+        for i, (a, b) in enumerate(self.pairs):
+            chars[a] = chars[b] = chr(ord("A") + i)
+        return "\n".join("".join(row) for row in chars) + "\n"
+
 
 def _center(H: int, row: int, col: int) -> tuple[float, float]:
     return (col + 0.5, H - 1 - row + 0.5)
