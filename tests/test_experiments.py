@@ -86,3 +86,13 @@ class _Log:
 
     def flush(self) -> None:
         pass
+
+
+def test_resume_reuses_the_settings_of_an_interrupted_run(tmp_path, capsys):
+    argv = ["experiment", "fig9", "--seeds", "1", "--scale", str(SCALE), "--no-plot",
+            "--out", str(tmp_path), "--resume"]
+    assert main(argv) == 0
+    assert len(list((tmp_path / "cache").iterdir())) == len(EXPERIMENTS["fig9"].settings)
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert capsys.readouterr().err.count("reused") == len(EXPERIMENTS["fig9"].settings)

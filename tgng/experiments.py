@@ -20,6 +20,7 @@ import hashlib
 import json
 import math
 import os
+import pickle
 import sys
 import textwrap
 import time
@@ -155,7 +156,8 @@ def _build() -> dict[str, Experiment]:
             Setting("distance θ=auto", {"sensor": "distance", "theta": "auto"},
                     "distance sensors", None, CURVE)),
         kind="sweep", metrics=("success", "nodes"), xlabel="θ_ε", panels_by_group=True)
-    return {e.name: e for e in (fig3, fig4, fig5, table1, fig6, fig7, fig8, fig9, fig10, auto)}
+    # x,y-only experiments first: the distance-sensor runs take most of the time
+    return {e.name: e for e in (fig3, fig4, fig8, fig9, fig5, table1, fig6, fig7, fig10, auto)}
 
 
 #: Every experiment by name, in the order ``all`` runs them.
@@ -191,10 +193,15 @@ def _options(overrides: dict, cache: _Cache | None = None) -> tuple[dict, dict]:
 
 class _Cache:
     """Results per (options, seeds): a setting learned once serves every
-    experiment asking for a subset of its checkpoints."""
+    experiment asking for a subset of its checkpoints.
 
-    def __init__(self) -> None:
+    With a ``folder``, each setting's results are also pickled there as soon as
+    they are learned, so an interrupted ``all`` run resumes where it stopped.
+    """
+
+    def __init__(self, folder: str | None = None) -> None:
         self._runs: dict[str, dict[int, list[SeedResult]]] = {}
+        self.folder = folder
         parser = argparse.ArgumentParser(add_help=False)
         add_learning_arguments(parser)
         self.defaults = parser.parse_args([])  # the defaults of ``tgng evaluate``, read now
@@ -206,7 +213,13 @@ class _Cache:
             self._mazes[name] = _as_maze(name)
         return self._mazes[name]
 
+    def _file(self, key: str) -> str:
+        return os.path.join(self.folder, hashlib.sha1(key.encode()).hexdigest() + ".pickle")
+
     def get(self, key: str, steps: list[int]) -> list[list[SeedResult]] | None:
+        if key not in self._runs and self.folder and os.path.exists(self._file(key)):
+            with open(self._file(key), "rb") as fh:
+                self._runs[key] = pickle.load(fh)
         by_steps = self._runs.get(key)
         if by_steps is None or not set(steps) <= set(by_steps):
             return None
@@ -217,11 +230,15 @@ class _Cache:
         by_steps = self._runs.setdefault(key, {})
         for j, s in enumerate(steps):
             by_steps[s] = [run[j] for run in runs]
+        if self.folder:
+            os.makedirs(self.folder, exist_ok=True)
+            with open(self._file(key), "wb") as fh:
+                pickle.dump(by_steps, fh)
 
 
 def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: int = 1,
                    scale: float = 1.0, plot: bool = True, cache: _Cache | None = None,
-                   log=sys.stderr) -> dict:
+                   log=None) -> dict:
     """Run one experiment, write its CSV, JSON and PNG into ``out``; return the JSON payload.
 
     Parameters
@@ -241,6 +258,7 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
         Unknown experiment name.
     """
     exp = EXPERIMENTS[name]
+    log = sys.stderr if log is None else log
     cache = cache if cache is not None else _Cache()
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
@@ -362,7 +380,7 @@ def plot_experiment(exp: Experiment, summaries: list[dict], path: str) -> None:
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
-    cache = _Cache()
+    cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
     t0 = time.perf_counter()
     for name in names:
         run_experiment(name, seeds=args.seeds, out=args.out, jobs=args.jobs, scale=args.scale,
@@ -406,5 +424,9 @@ def add_parser(subparsers) -> None:
                    help="factor on every learning checkpoint, for quick plumbing checks: "
                         "e.g. 0.002 turns 1,000,000 steps into 2,000 (default: 1, the paper's "
                         "budget)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep each setting's results in OUT/cache/ and reuse them: an "
+                        "interrupted run continues where it stopped (delete the folder after "
+                        "changing the library)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG (no matplotlib needed)")
     p.set_defaults(func=cmd_experiment)
