@@ -37,7 +37,9 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_s: float = Field(
         60.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )
-    pool_size: int = Field(8, ge=1, description="Connections per worker (PostgreSQL).")
+    pool_size: int = Field(
+        20, ge=1, description="Pooled connections kept per worker (and as many again on bursts)."
+    )
 
 
 @lru_cache

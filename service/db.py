@@ -31,6 +31,8 @@ def make_engine(settings: Settings) -> Engine:
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": settings.sqlite_busy_timeout_s},
+            pool_size=settings.pool_size,
+            max_overflow=settings.pool_size,
         )
         _configure_sqlite(engine)
         return engine

@@ -3,6 +3,7 @@ requests are localised, constraints translated, and goal activations cached per 
 
 import json
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from fastapi import status
@@ -92,16 +93,52 @@ def to_constraints(view: SnapshotView, body: ConstraintsIn) -> Constraints:
     )
 
 
-def activation(view: SnapshotView, goal: int, constraints: Constraints, gamma: float) -> np.ndarray:
-    """The goal activation (eq. 3), computed once per version, goal, constraints and gamma."""
-    key = (
+def _activation_key(goal: int, constraints: Constraints, gamma: float) -> tuple:
+    return (
         goal,
         json.dumps(sorted(constraints.direction_penalties.items())),
         tuple(sorted(constraints.avoid_nodes)),
         constraints.effort,
         gamma,
     )
-    a = view.cached(key, lambda: goal_activation(view.graph, goal, constraints, gamma=gamma))
+
+
+@dataclass(frozen=True)
+class Query:
+    """A plan or act request resolved on one view: where from, where to, under what."""
+
+    view: SnapshotView
+    body: PlanRequest | ActRequest
+    start: int
+    goal: int
+    constraints: Constraints
+    key: tuple
+
+    @property
+    def is_cached(self) -> bool:
+        """Whether the goal activation is computed already (the answer then takes microseconds)."""
+        return self.view.has(self.key)
+
+
+def prepare(view: SnapshotView, body: PlanRequest | ActRequest) -> Query:
+    """Resolve a request's start (the plan's start or the act's active node), goal and
+    constraints on the view, checking every id and dimension."""
+    if isinstance(body, PlanRequest):
+        start = resolve(view, body.start, "start")
+    else:
+        start = nearest(view, body.sensor)
+    goal = resolve(view, body.goal, "goal")
+    constraints = to_constraints(view, body.constraints)
+    return Query(
+        view, body, start, goal, constraints, _activation_key(goal, constraints, body.gamma)
+    )
+
+
+def activation(q: Query) -> np.ndarray:
+    """The goal activation (eq. 3), computed once per version, goal, constraints and gamma."""
+    a = q.view.cached(
+        q.key, lambda: goal_activation(q.view.graph, q.goal, q.constraints, gamma=q.body.gamma)
+    )
     a.setflags(write=False)
     return a
 
@@ -129,14 +166,13 @@ def _unreachable(exc: NoPath) -> ProblemError:
     return _unprocessable("unreachable", str(exc), reason=exc.reason)
 
 
-def plan_route(view: SnapshotView, body: PlanRequest) -> PlanPublic:
+def plan_route(q: Query) -> PlanPublic:
     """The library's plan from start to goal under the constraints."""
-    start = resolve(view, body.start, "start")
-    goal = resolve(view, body.goal, "goal")
-    constraints = to_constraints(view, body.constraints)
-    a = activation(view, goal, constraints, body.gamma)
+    view, start, goal = q.view, q.start, q.goal
     try:
-        p = plan(view.graph, start, goal, constraints, gamma=body.gamma, activation=a)
+        p = plan(
+            view.graph, start, goal, q.constraints, gamma=q.body.gamma, activation=activation(q)
+        )
     except NoPath as exc:
         raise _unreachable(exc) from exc
     return PlanPublic(
@@ -153,12 +189,10 @@ def plan_route(view: SnapshotView, body: PlanRequest) -> PlanPublic:
     )
 
 
-def act(view: SnapshotView, body: ActRequest) -> ActPublic:
+def act(q: Query) -> ActPublic:
     """One control step: the active node and the motor vector to execute toward the goal."""
-    node = nearest(view, body.sensor)
-    goal = resolve(view, body.goal, "goal")
-    constraints = to_constraints(view, body.constraints)
-    a = activation(view, goal, constraints, body.gamma)
+    view, node, goal, constraints = q.view, q.start, q.goal, q.constraints
+    a = activation(q)
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:
@@ -168,7 +202,7 @@ def act(view: SnapshotView, body: ActRequest) -> ActPublic:
             )
         raise _unreachable(NoPath(f"the map has no path from node {node} to node {goal}", "map"))
     else:
-        motor = control_motor(view.graph, a, node, mode=body.mode)
+        motor = control_motor(view.graph, a, node, mode=q.body.mode)
     return ActPublic(
         version=view.version,
         node=node,

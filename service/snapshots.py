@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
 
 from service import store
 from tgng.graph import SensorimotorGraph
@@ -40,6 +41,11 @@ class SnapshotView:
     def n_nodes(self) -> int:
         """How many nodes the map has."""
         return int(self.graph.nodes.shape[0])
+
+    def has(self, key: Hashable) -> bool:
+        """Whether ``key`` is in the cache."""
+        with self._lock:
+            return key in self._cache
 
     def cached(self, key: Hashable, compute: Callable[[], Any]) -> Any:
         """``compute()`` once per key on this version (LRU of ``cache_size`` entries)."""
@@ -76,7 +82,10 @@ class SnapshotCache:
     def __init__(
         self, engine: Engine, factory: sessionmaker[Session], cache_size: int = 256
     ) -> None:
-        self._versions = store.version_reader(engine)
+        self._engine = engine
+        # A SQLite version check reads a local file in microseconds: do it on the event loop.
+        # Over a network (PostgreSQL) it goes to the threadpool so the loop never waits on it.
+        self.inline_io = engine.dialect.name == "sqlite"
         self._factory = factory
         self._cache_size = cache_size
         self._views: dict[int, SnapshotView] = {}
@@ -103,18 +112,29 @@ class SnapshotCache:
         with self._lock:
             self._views.pop(map_id, None)
 
-    def get(self, map_id: int) -> SnapshotView:
+    async def io(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run a quick database call inline (SQLite) or in the threadpool (PostgreSQL)."""
+        if self.inline_io:
+            return fn(*args)
+        return await run_in_threadpool(fn, *args)
+
+    async def get(self, map_id: int) -> SnapshotView:
         """The view of the map's newest committed version (404 if there is no such map)."""
-        version = store.read_version(self._versions, map_id)
+        version = await self.io(store.read_version, self._engine, map_id)
         if version is None:
             self.evict(map_id)
             raise store.not_found(map_id)
         with self._lock:
             view = self._views.get(map_id)
-            if view is not None and view.version >= version:
-                return view
+        if view is not None and view.version >= version:
+            return view
+        return await run_in_threadpool(self._rebuild, map_id, version)
+
+    def _rebuild(self, map_id: int, version: int) -> SnapshotView:
+        """Load and install a view of at least ``version``, one rebuild per map at a time."""
+        with self._lock:
             build_lock = self._build_locks.setdefault(map_id, threading.Lock())
-        with build_lock:  # one rebuild per map at a time; the others then find it done
+        with build_lock:  # the others then find it done
             with self._lock:
                 view = self._views.get(map_id)
             if view is not None and view.version >= version:

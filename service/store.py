@@ -75,15 +75,34 @@ def current_version(session: Session | Connection, map_id: int) -> int | None:
     return session.execute(select(Map.version).where(Map.id == map_id)).scalar_one_or_none()
 
 
-def version_reader(engine: Engine) -> Engine:
-    """The engine for version checks: autocommit, so a check is one statement, no BEGIN."""
-    return engine.execution_options(isolation_level="AUTOCOMMIT")
+_VERSION_SQL = "SELECT version FROM maps WHERE id = {}"
 
 
 def read_version(engine: Engine, map_id: int) -> int | None:
-    """:func:`current_version` on a pooled autocommit connection of :func:`version_reader`."""
-    with engine.connect() as conn:
-        return current_version(conn, map_id)
+    """:func:`current_version` on a pooled DBAPI connection: the read path's one query, without
+    the ORM's per-statement overhead (a tenth of the time on SQLite)."""
+    mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
+    conn = engine.raw_connection()
+    try:
+        cursor = conn.cursor()
+        cursor.execute(_VERSION_SQL.format(mark), (map_id,))
+        row = cursor.fetchone()
+        cursor.close()
+    finally:
+        conn.close()  # back to the pool, which ends any implicit transaction
+    return None if row is None else int(row[0])
+
+
+def ping(engine: Engine) -> None:
+    """One round trip to the database (``SELECT 1``); raises if it is unreachable."""
+    conn = engine.raw_connection()
+    try:
+        cursor = conn.cursor()
+        cursor.execute("SELECT 1")
+        cursor.fetchone()
+        cursor.close()
+    finally:
+        conn.close()
 
 
 def count_maps(session: Session) -> int:

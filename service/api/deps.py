@@ -48,9 +48,9 @@ def get_map_row(session: SessionDep, map_id: MapId) -> Map:
     return store.get_map(session, map_id)
 
 
-def get_view(snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
+async def get_view(snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
     """The immutable view of the map's newest committed version, or 404."""
-    return snapshots.get(map_id)
+    return await snapshots.get(map_id)
 
 
 MapDep = Annotated[Map, Depends(get_map_row)]

@@ -4,8 +4,6 @@ import platform
 from importlib import metadata
 
 from fastapi import APIRouter, Request, status
-from sqlalchemy import text
-from sqlalchemy.exc import SQLAlchemyError
 
 import service
 from service import db, store
@@ -17,12 +15,11 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=HealthPublic)
-def health(request: Request) -> HealthPublic:
+async def health(request: Request) -> HealthPublic:
     """Answer 200 when the database answers, else 503."""
     try:
-        with request.app.state.engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except SQLAlchemyError as exc:
+        await request.app.state.snapshots.io(store.ping, request.app.state.engine)
+    except Exception as exc:  # any failure to reach the database (driver errors included)
         raise ProblemError(
             status.HTTP_503_SERVICE_UNAVAILABLE,
             "database_unavailable",

@@ -1,6 +1,10 @@
 """Reading the map: locate a reading, plan a path, take one control step."""
 
+from collections.abc import Callable
+from typing import Any
+
 from fastapi import APIRouter
+from starlette.concurrency import run_in_threadpool
 
 from service import planning
 from service.api.deps import SettingsDep, ViewDep
@@ -12,6 +16,7 @@ from service.schemas import (
     PlanPublic,
     PlanRequest,
 )
+from service.snapshots import SnapshotView
 
 router = APIRouter(prefix="/v1/maps", tags=["navigation"])
 
@@ -21,19 +26,30 @@ _ERRORS = {
 }
 
 
+# Answers whose goal activation is cached take microseconds and run on the event loop; the
+# others (a Dijkstra over the map) run in the threadpool.
+
+
+async def _answer(fn: Callable[[planning.Query], Any], view: SnapshotView, body: Any) -> Any:
+    query = planning.prepare(view, body)
+    if query.is_cached:
+        return fn(query)
+    return await run_in_threadpool(fn, query)
+
+
 @router.post("/{map_id}/locate", response_model=LocateResult, responses=_ERRORS)
-def locate(body: LocateRequest, view: ViewDep, settings: SettingsDep) -> LocateResult:
+async def locate(body: LocateRequest, view: ViewDep, settings: SettingsDep) -> LocateResult:
     """The k nearest nodes to a sensor reading (KD-tree over the current version)."""
     return planning.locate(view, body, settings.max_k)
 
 
 @router.post("/{map_id}/plan", response_model=PlanPublic, responses=_ERRORS)
-def plan(body: PlanRequest, view: ViewDep) -> PlanPublic:
+async def plan(body: PlanRequest, view: ViewDep) -> PlanPublic:
     """A path from start to goal under the constraints, with its motor vectors."""
-    return planning.plan_route(view, body)
+    return await _answer(planning.plan_route, view, body)
 
 
 @router.post("/{map_id}/act", response_model=ActPublic, responses=_ERRORS)
-def act(body: ActRequest, view: ViewDep) -> ActPublic:
+async def act(body: ActRequest, view: ViewDep) -> ActPublic:
     """The motor vector to execute next from where the sensor says the agent is."""
-    return planning.act(view, body)
+    return await _answer(planning.act, view, body)
