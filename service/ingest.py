@@ -1,12 +1,13 @@
 """Parsing of a sensor stream (JSON body or NDJSON lines) into arrays, rejecting it whole on any
 bad line, with that line's number."""
 
-import json
 import math
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import numpy as np
+import orjson
 from fastapi import status
 
 from service.errors import ProblemError
@@ -33,13 +34,9 @@ class ParsedStream:
         return len(self.lines)
 
 
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"{token} is not a JSON number")
-
-
 def loads_strict(text: bytes | str) -> Any:
-    """Strict JSON: NaN and Infinity are syntax errors."""
-    return json.loads(text, parse_constant=_reject_constant)
+    """Strict RFC 8259 JSON (orjson): NaN, Infinity and numbers beyond float64 are errors."""
+    return orjson.loads(text)
 
 
 def _bad(detail: str, line: int, index: int) -> ProblemError:
@@ -133,9 +130,67 @@ def parse_stream(
             "expected_steps must be a non-negative integer",
         )
 
+    items = [obj for _, obj in numbered]
+    arrays = _fast_arrays(items, sensor_dim, motor_dim)
+    if arrays is None:  # something is wrong: find the first bad line, with its message
+        arrays = _checked_arrays(numbered, sensor_dim, motor_dim)
+    sensors, motors, resets, missing = arrays
+    # A motor may be null only where there is no previous reading to have moved from.
+    bad = np.nonzero(missing & ~resets)[0]
+    bad = bad[bad > 0]
+    if len(bad):
+        t = int(bad[0])
+        raise _bad("motor is required unless reset is true", numbered[t][0], t)
+    return ParsedStream(
+        sensors, motors, resets, missing, expected_steps, [line for line, _ in numbered]
+    )
+
+
+_NUMBER_TYPES = frozenset({int, float})
+
+
+def _fast_arrays(
+    items: list[Any], d: int, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The stream's arrays by whole-batch checks (the common, valid case), or None if any check
+    fails; :func:`_checked_arrays` then finds the line."""
+    n = len(items)
+    try:
+        if not all(type(o) is dict and o.keys() <= _OBSERVATION_KEYS for o in items):
+            return None
+        sens = [o["sensor"] for o in items]
+        mots = [o.get("motor") for o in items]
+        resets = [o.get("reset", False) for o in items]
+        if not all(type(r) is bool for r in resets):
+            return None
+        if not all(type(x) is list and len(x) == d for x in sens):
+            return None
+        present = [x for x in mots if x is not None]
+        if not all(type(x) is list and len(x) == m for x in present):
+            return None
+        flat_s = list(chain.from_iterable(sens))
+        flat_m = list(chain.from_iterable(present))
+        if not (set(map(type, flat_s)) | set(map(type, flat_m))) <= _NUMBER_TYPES:
+            return None
+        sensors = np.array(flat_s, dtype=np.float64).reshape(n, d)
+        given = np.array(flat_m, dtype=np.float64).reshape(len(present), m)
+    except (KeyError, OverflowError):
+        return None
+    if not (np.isfinite(sensors).all() and np.isfinite(given).all()):
+        return None
+    missing = np.fromiter((x is None for x in mots), dtype=bool, count=n)
+    motors = np.zeros((n, m))
+    motors[~missing] = given
+    return sensors, motors, np.array(resets, dtype=bool), missing
+
+
+def _checked_arrays(
+    numbered: list[tuple[int, Any]], d: int, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The stream's arrays, checked one observation at a time (raises on the first bad line)."""
     n = len(numbered)
-    sensors = np.empty((n, sensor_dim), dtype=np.float64)
-    motors = np.zeros((n, motor_dim), dtype=np.float64)
+    sensors = np.empty((n, d), dtype=np.float64)
+    motors = np.zeros((n, m), dtype=np.float64)
     resets = np.zeros(n, dtype=bool)
     missing = np.zeros(n, dtype=bool)
     for t, (line, obj) in enumerate(numbered):
@@ -146,7 +201,7 @@ def parse_stream(
             raise _bad(f"unknown fields {sorted(unknown)}", line, t)
         if "sensor" not in obj:
             raise _bad("sensor is required", line, t)
-        sensors[t] = _vector(obj["sensor"], sensor_dim, "sensor", line, t)
+        sensors[t] = _vector(obj["sensor"], d, "sensor", line, t)
         reset = obj.get("reset", False)
         if type(reset) is not bool:
             raise _bad("reset must be true or false", line, t)
@@ -155,16 +210,8 @@ def parse_stream(
         if motor is None:
             missing[t] = True
         else:
-            motors[t] = _vector(motor, motor_dim, "motor", line, t)
-    # A motor may be null only where there is no previous reading to have moved from.
-    bad = np.nonzero(missing & ~resets)[0]
-    bad = bad[bad > 0]
-    if len(bad):
-        t = int(bad[0])
-        raise _bad("motor is required unless reset is true", numbered[t][0], t)
-    return ParsedStream(
-        sensors, motors, resets, missing, expected_steps, [line for line, _ in numbered]
-    )
+            motors[t] = _vector(motor, m, "motor", line, t)
+    return sensors, motors, resets, missing
 
 
 def too_many(count: int, limit: int) -> ProblemError:

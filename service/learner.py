@@ -3,6 +3,7 @@
 import threading
 from typing import Any
 
+import numpy as np
 from fastapi import status
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -42,6 +43,11 @@ class LearnerCache:
         """Forget a map."""
         with self._lock:
             self._items.pop(map_id, None)
+
+
+def warm_up() -> None:
+    """Load the learner's compiled kernels now, so the first ingest does not pay for it."""
+    TGNG().partial_fit(np.zeros((2, 2)), np.zeros((2, 2)))
 
 
 def model_from_state(state: dict[str, Any]) -> TGNG:

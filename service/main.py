@@ -1,5 +1,6 @@
 """Builds the FastAPI app: settings, database (migrated on start), caches, routes, errors."""
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -13,7 +14,7 @@ from service import db
 from service.api.routes import health, maps, navigation, observations, snapshots
 from service.config import Settings, get_settings
 from service.errors import install_error_handlers
-from service.learner import LearnerCache
+from service.learner import LearnerCache, warm_up
 from service.middleware import BodySizeLimit
 from service.snapshots import SnapshotCache
 
@@ -56,6 +57,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = factory
         app.state.snapshots = SnapshotCache(engine, factory, settings.plan_cache_size)
         app.state.learners = LearnerCache()
+        warm_up()
+        # Long-lived startup objects leave the collector's generations: an ingest allocates
+        # ~10^5 small objects, and full collections over the whole heap made its time erratic.
+        gc.freeze()
         try:
             yield
         finally:

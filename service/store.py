@@ -7,7 +7,7 @@ SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Connection, Engine, bindparam, delete, func, insert, select, update
+from sqlalchemy import Connection, Engine, delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.errors import ProblemError
@@ -254,6 +254,33 @@ def _edge_matrix(state: dict[str, Any]) -> np.ndarray:
     )
 
 
+# Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
+EDGE_COLUMNS = (
+    "source",
+    "target",
+    "exp_forward",
+    "exp_backward",
+    "age",
+    "motor_forward",
+    "motor_backward",
+)
+
+
+def _edge_values(state: dict[str, Any]) -> list[tuple]:
+    """One tuple of :data:`EDGE_COLUMNS` values per edge of a state."""
+    e = len(state["edges"])
+    ends = np.asarray(state["edges"], dtype=np.int64).reshape(e, 2).tolist()
+    exp = np.asarray(state["experience"], dtype=np.float64).reshape(e, 2).tolist()
+    age = np.asarray(state["age"], dtype=np.float64).reshape(e).tolist()
+    motors = np.ascontiguousarray(state["motors"], dtype=F8).reshape(e, 2, int(state["motor_dim"]))
+    fwd, bwd = motors[:, 0].tobytes(), motors[:, 1].tobytes()
+    w = motors.shape[2] * 8
+    return [
+        (u, v, a, b, g, fwd[i * w : (i + 1) * w], bwd[i * w : (i + 1) * w])
+        for i, ((u, v), (a, b), g) in enumerate(zip(ends, exp, age, strict=True))
+    ]
+
+
 def save_state(
     session: Session,
     row: Map,
@@ -267,61 +294,45 @@ def save_state(
     unknown = set(new) - STATE_KEYS
     if unknown:  # a learner state this store would silently lose: refuse instead
         raise RuntimeError(f"learner state has keys the store does not persist: {sorted(unknown)}")
-    nodes = np.asarray(new["nodes"], dtype=np.float64)
+    conn = session.connection()
+    mark = "?" if conn.dialect.paramstyle == "qmark" else "%s"
+
+    def executemany(sql: str, rows: list[tuple]) -> None:
+        # Plain DBAPI executemany: the ORM's per-parameter processing would cost more than
+        # the database's work for the thousands of rows an ingest rewrites.
+        if rows:
+            conn.exec_driver_sql(sql.replace("?", mark), rows)
+
+    nodes = np.ascontiguousarray(new["nodes"], dtype=F8)
     changed, n_old = _changed_rows(None if old is None else old["nodes"], nodes)
     n_new = len(nodes)
-    if len(changed):
-        session.execute(
-            update(_NODES)
-            .where(_NODES.c.map_id == bindparam("b_map"), _NODES.c.idx == bindparam("b_idx"))
-            .values(prototype=bindparam("b_proto")),
-            [{"b_map": row.id, "b_idx": int(i), "b_proto": to_blob(nodes[i])} for i in changed],
-        )
-    if n_new > n_old:
-        session.execute(
-            insert(_NODES),
-            [
-                {"map_id": row.id, "idx": i, "prototype": to_blob(nodes[i])}
-                for i in range(n_old, n_new)
-            ],
-        )
-    elif n_new < n_old:
+    proto = [nodes[i].tobytes() for i in range(n_new)]
+    executemany(
+        "UPDATE nodes SET prototype = ? WHERE map_id = ? AND idx = ?",
+        [(proto[i], row.id, int(i)) for i in changed],
+    )
+    executemany(
+        "INSERT INTO nodes (map_id, idx, prototype) VALUES (?, ?, ?)",
+        [(row.id, i, proto[i]) for i in range(n_old, n_new)],
+    )
+    if n_new < n_old:
         session.execute(delete(_NODES).where(_NODES.c.map_id == row.id, _NODES.c.idx >= n_new))
 
     edges = _edge_matrix(new)
     changed, e_old = _changed_rows(None if old is None else _edge_matrix(old), edges)
     e_new = len(edges)
-    m = row.motor_dim
-
-    def values(i: int) -> dict[str, Any]:
-        r = edges[i]
-        return {
-            "source": int(r[0]),
-            "target": int(r[1]),
-            "exp_forward": float(r[2]),
-            "exp_backward": float(r[3]),
-            "age": float(r[4]),
-            "motor_forward": to_blob(r[5 : 5 + m]),
-            "motor_backward": to_blob(r[5 + m : 5 + 2 * m]),
-        }
-
-    if len(changed):
-        rows = [values(int(i)) for i in changed]
-        session.execute(
-            update(_EDGES)
-            .where(_EDGES.c.map_id == bindparam("b_map"), _EDGES.c.idx == bindparam("b_idx"))
-            .values({c: bindparam(f"b_{c}") for c in rows[0]}),
-            [
-                {"b_map": row.id, "b_idx": int(i), **{f"b_{k}": v for k, v in r.items()}}
-                for i, r in zip(changed, rows, strict=True)
-            ],
-        )
-    if e_new > e_old:
-        session.execute(
-            insert(_EDGES),
-            [{"map_id": row.id, "idx": i, **values(i)} for i in range(e_old, e_new)],
-        )
-    elif e_new < e_old:
+    values = _edge_values(new)
+    assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)
+    executemany(
+        f"UPDATE edges SET {assignments} WHERE map_id = ? AND idx = ?",
+        [(*values[i], row.id, int(i)) for i in changed],
+    )
+    executemany(
+        f"INSERT INTO edges (map_id, idx, {', '.join(EDGE_COLUMNS)}) "
+        f"VALUES (?, ?, {', '.join('?' for _ in EDGE_COLUMNS)})",
+        [(row.id, i, *values[i]) for i in range(e_old, e_new)],
+    )
+    if e_new < e_old:
         session.execute(delete(_EDGES).where(_EDGES.c.map_id == row.id, _EDGES.c.idx >= e_new))
 
     experience = np.asarray(new["experience"], dtype=np.float64).reshape(e_new, 2)

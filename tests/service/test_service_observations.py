@@ -77,7 +77,7 @@ def test_ndjson_equals_json(client: TestClient) -> None:
     [
         ({"sensor": [1.0]}, 422, "invalid_observation"),
         ({"sensor": [1.0, "2"], "motor": [0, 0]}, 422, "invalid_observation"),
-        ('{"sensor": [1.0, 1e999], "motor": [0, 0]}', 422, "invalid_observation"),
+        ('{"sensor": [1.0, 1e999], "motor": [0, 0]}', 400, "malformed_json"),  # beyond float64
         ({"sensor": [1.0, 2.0], "motor": [0, 0, 0]}, 422, "invalid_observation"),
         ({"sensor": [1.0, 2.0], "motor": None}, 422, "invalid_observation"),
         ({"sensor": [1.0, 2.0], "motor": [0, 0], "reset": 1}, 422, "invalid_observation"),
