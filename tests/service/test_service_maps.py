@@ -108,3 +108,11 @@ def test_unknown_map(client: TestClient) -> None:
         ("GET", "/v1/maps/2147483647/snapshot", None),
     ]:
         assert_problem(client.request(method, path, json=body), 404, "map_not_found")
+
+
+def test_timestamps_are_utc_after_a_reload(make_client) -> None:
+    a = make_client()
+    created = a.post("/v1/maps", json={"name": "t", "sensor_dim": 2}).json()
+    again = make_client().get(f"/v1/maps/{created['id']}").json()
+    assert again["created_at"] == created["created_at"]
+    assert created["created_at"].endswith(("Z", "+00:00"))

@@ -1,5 +1,7 @@
 """Creating, listing, reading and deleting maps."""
 
+from datetime import UTC, datetime
+
 from fastapi import APIRouter, Response, status
 
 from service import store
@@ -10,6 +12,11 @@ from service.params import check_params
 from service.schemas import MapCreate, MapPublic, MapsPublic
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+
+def _utc(moment: datetime) -> datetime:
+    """SQLite returns stored UTC times without their zone; PostgreSQL with it."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
 
 
 def to_public(row: Map) -> MapPublic:
@@ -24,8 +31,8 @@ def to_public(row: Map) -> MapPublic:
         nodes=row.n_nodes,
         edges=row.n_edges,
         steps=row.n_steps,
-        created_at=row.created_at,
-        updated_at=row.updated_at,
+        created_at=_utc(row.created_at),
+        updated_at=_utc(row.updated_at),
     )
 
 
