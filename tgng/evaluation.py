@@ -110,7 +110,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
               constraints: Constraints | None = None, gamma: float = GAMMA,
               max_steps: int = MAX_STEPS, max_step: float = STEP_LENGTH,
               distance_scale: float = DISTANCE_SCALE, n_edges: int | None = None,
-              seed: int | Sequence[int] | None = 0) -> MapScore:
+              seed: int | None = 0) -> MapScore:
     """Run the 72 start-goal pairs on a learned map (section III).
 
     Parameters
@@ -128,9 +128,8 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
         Step limit per run.
     n_edges : int, optional
         Undirected edge count to report (default: traversable directed edges).
-    seed : int, sequence of int, or None
-        Seed of the sensor noise during the runs (:func:`run_seed` passes
-        ``[seed, 1]``, a stream apart from the exploration's).
+    seed : int or None
+        Seed of the sensor noise during the runs.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -221,7 +220,7 @@ def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int]
         learned = time.perf_counter() - t0
         score = score_map(model.graph(), maze, sensor=sensor, noise=noise, mode=mode,
                           constraints=constraints, gamma=gamma, max_steps=max_steps,
-                          max_step=step_length, n_edges=model.n_edges_, seed=[seed, 1])
+                          max_step=step_length, n_edges=model.n_edges_, seed=seed)
         out.append(SeedResult(seed=seed, steps=n, seconds=learned, score=score))
     return out
 
