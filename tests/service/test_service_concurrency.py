@@ -140,3 +140,28 @@ def test_other_maps_do_not_wait_for_a_locked_map(
         assert result["r"].status_code == 200 and result["r"].json()["steps"] == 20
     finally:
         engine.dispose()
+
+
+def test_ingest_takes_the_write_lock_first(client, backend: str) -> None:
+    from sqlalchemy import event
+
+    statements: list[str] = []
+    engine = client.app.state.engine
+
+    def record(conn, cursor, statement, *args) -> None:
+        statements.append(" ".join(statement.split()))
+
+    map_id = new_map(client)
+    event.listen(engine, "before_cursor_execute", record)
+    try:
+        obs = {"observations": as_observations(walk(10))}
+        assert client.post(f"/v1/maps/{map_id}/observations", json=obs).status_code == 200
+    finally:
+        event.remove(engine, "before_cursor_execute", record)
+    writes = [i for i, s in enumerate(statements) if s.startswith(("INSERT", "UPDATE"))]
+    if backend == "sqlite":
+        begin = statements.index("BEGIN IMMEDIATE")  # the write lock, before any read
+        assert begin < writes[0] and "SELECT" in statements[begin + 1]
+    else:
+        locks = [i for i, s in enumerate(statements) if s.endswith("FOR UPDATE")]
+        assert locks and locks[0] < writes[0] and "FROM maps" in statements[locks[0]]
