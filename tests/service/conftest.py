@@ -31,6 +31,25 @@ def _postgres_schema_url(schema: str) -> str:
     )
 
 
+def _ensure_postgres_database() -> None:
+    """Create the test database on first use (a fresh PostgreSQL cluster has only 'postgres')."""
+    url = make_url(POSTGRES_URL)
+    engine = create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
+    try:
+        with engine.connect() as conn:
+            exists = conn.execute(
+                text("SELECT 1 FROM pg_database WHERE datname = :d"), {"d": url.database}
+            ).scalar()
+            if not exists:
+                conn.execute(text(f'CREATE DATABASE "{url.database}"'))
+    except Exception as exc:  # environment problem: fail, never skip, the PostgreSQL half
+        pytest.fail(
+            f"PostgreSQL at {url.render_as_string()} is needed for the service tests: {exc}"
+        )
+    finally:
+        engine.dispose()
+
+
 def fresh_database(kind: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A new, empty database of ``kind``: a SQLite file, or a PostgreSQL schema dropped after."""
     if kind == "sqlite":
@@ -38,12 +57,10 @@ def fresh_database(kind: str, tmp_path_factory: pytest.TempPathFactory) -> Itera
         yield f"sqlite:///{path}"
         return
     schema = f"tgng_test_{uuid.uuid4().hex[:12]}"
+    _ensure_postgres_database()
     admin = create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
-    try:
-        with admin.connect() as conn:
-            conn.execute(text(f'CREATE SCHEMA "{schema}"'))
-    except Exception as exc:  # pragma: no cover - environment problem, reported as a failure
-        pytest.fail(f"PostgreSQL at {POSTGRES_URL} is needed for the service tests: {exc}")
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE SCHEMA "{schema}"'))
     try:
         yield _postgres_schema_url(schema)
     finally:
