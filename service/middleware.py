@@ -1,5 +1,6 @@
 """ASGI middleware that refuses request bodies above the configured size with a 413."""
 
+from fastapi import status
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -24,12 +25,14 @@ class BodySizeLimit:
             except ValueError:
                 size = -1
             if size < 0:
-                response = problem_response(400, "bad_request", "invalid Content-Length")
+                response = problem_response(
+                    status.HTTP_400_BAD_REQUEST, "bad_request", "invalid Content-Length"
+                )
                 await response(scope, receive, send)
                 return
             if size > self.max_bytes:
                 response = problem_response(
-                    413,
+                    status.HTTP_413_CONTENT_TOO_LARGE,
                     "body_too_large",
                     f"the body has {size} bytes; at most {self.max_bytes} are accepted",
                     limit=self.max_bytes,
@@ -44,7 +47,10 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
-                    raise HTTPException(413, f"the body exceeds {self.max_bytes} bytes")
+                    raise HTTPException(
+                        status.HTTP_413_CONTENT_TOO_LARGE,
+                        f"the body exceeds {self.max_bytes} bytes",
+                    )
             return message
 
         await self.app(scope, limited, send)

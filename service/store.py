@@ -7,6 +7,7 @@ SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
 from typing import Any
 
 import numpy as np
+from fastapi import status
 from sqlalchemy import Connection, Engine, delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -49,7 +50,9 @@ def from_blob(blob: bytes) -> np.ndarray:
 
 def not_found(map_id: int) -> ProblemError:
     """The 404 for an unknown map id."""
-    return ProblemError(404, "map_not_found", f"no map with id {map_id}", map_id=map_id)
+    return ProblemError(
+        status.HTTP_404_NOT_FOUND, "map_not_found", f"no map with id {map_id}", map_id=map_id
+    )
 
 
 def get_map(session: Session, map_id: int) -> Map:

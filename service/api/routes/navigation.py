@@ -3,7 +3,7 @@
 from collections.abc import Callable
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
 from service import planning
@@ -21,8 +21,10 @@ from service.snapshots import SnapshotView
 router = APIRouter(prefix="/v1/maps", tags=["navigation"])
 
 _ERRORS = {
-    409: {"description": "The map has no nodes yet"},
-    422: {"description": "Invalid request, unknown node, or (code 'unreachable') no path"},
+    status.HTTP_409_CONFLICT: {"description": "The map has no nodes yet"},
+    status.HTTP_422_UNPROCESSABLE_CONTENT: {
+        "description": "Invalid request, unknown node, or (code 'unreachable') no path"
+    },
 }
 
 

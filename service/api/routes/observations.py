@@ -36,10 +36,18 @@ _BODY = {
     response_model=IngestResult,
     openapi_extra=_BODY,
     responses={
-        409: {"description": "expected_steps differs from the map's step count"},
-        413: {"description": "Too many observations or too large a body"},
-        415: {"description": "Neither application/json nor application/x-ndjson"},
-        422: {"description": "A bad observation; the problem names its line"},
+        status.HTTP_409_CONFLICT: {
+            "description": "expected_steps differs from the map's step count"
+        },
+        status.HTTP_413_CONTENT_TOO_LARGE: {
+            "description": "Too many observations or too large a body"
+        },
+        status.HTTP_415_UNSUPPORTED_MEDIA_TYPE: {
+            "description": "Neither application/json nor application/x-ndjson"
+        },
+        status.HTTP_422_UNPROCESSABLE_CONTENT: {
+            "description": "A bad observation; the problem names its line"
+        },
     },
 )
 async def ingest_observations(

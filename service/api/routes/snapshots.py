@@ -45,7 +45,7 @@ def _dumps(data: Any) -> bytes:
     "/{map_id}/snapshot",
     response_class=Response,
     responses={
-        200: {
+        status.HTTP_200_OK: {
             "description": "json: networkx node-link data (edge list under 'edges', "
             "parameters and learner state under 'graph'); graphml; geojson (2-D maps). "
             "The X-Map-Version header gives the version.",
