@@ -41,6 +41,20 @@ def make_engine(settings: Settings) -> Engine:
     )
 
 
+def make_reader(engine: Engine, settings: Settings) -> Engine:
+    """The engine for one-statement reads (version checks, pings). On PostgreSQL: a pool of
+    autocommit connections, so a read is one round trip (no BEGIN, no ROLLBACK, no pre-ping).
+    On SQLite: the engine itself, whose connections run a lone statement without BEGIN."""
+    if engine.dialect.name != "postgresql":
+        return engine
+    return create_engine(
+        engine.url,
+        isolation_level="AUTOCOMMIT",
+        pool_size=settings.pool_size,
+        max_overflow=settings.pool_size,
+    )
+
+
 def _configure_sqlite(engine: Engine) -> None:
     """Let SQLAlchemy, not pysqlite, emit BEGIN, so writers can take the lock up front."""
 

@@ -53,9 +53,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = db.make_engine(settings)
         db.prepare_schema(engine, settings)
         factory = db.make_sessionmaker(engine)
+        reader = db.make_reader(engine, settings)
         app.state.engine = engine
+        app.state.reader = reader
         app.state.sessionmaker = factory
-        app.state.snapshots = SnapshotCache(engine, factory, settings.plan_cache_size)
+        app.state.snapshots = SnapshotCache(reader, factory, settings.plan_cache_size)
         app.state.learners = LearnerCache()
         warm_up()
         # Long-lived startup objects leave the collector's generations: an ingest allocates
@@ -64,6 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            reader.dispose()
             engine.dispose()
 
     app = FastAPI(

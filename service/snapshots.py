@@ -80,12 +80,12 @@ class SnapshotCache:
     """The newest view of each map this process has seen, replaced atomically."""
 
     def __init__(
-        self, engine: Engine, factory: sessionmaker[Session], cache_size: int = 256
+        self, reader: Engine, factory: sessionmaker[Session], cache_size: int = 256
     ) -> None:
-        self._engine = engine
+        self._reader = reader
         # A SQLite version check reads a local file in microseconds: do it on the event loop.
         # Over a network (PostgreSQL) it goes to the threadpool so the loop never waits on it.
-        self.inline_io = engine.dialect.name == "sqlite"
+        self.inline_io = reader.dialect.name == "sqlite"
         self._factory = factory
         self._cache_size = cache_size
         self._views: dict[int, SnapshotView] = {}
@@ -120,7 +120,7 @@ class SnapshotCache:
 
     async def get(self, map_id: int) -> SnapshotView:
         """The view of the map's newest committed version (404 if there is no such map)."""
-        version = await self.io(store.read_version, self._engine, map_id)
+        version = await self.io(store.read_version, self._reader, map_id)
         if version is None:
             self.evict(map_id)
             raise store.not_found(map_id)

@@ -78,34 +78,33 @@ def current_version(session: Session | Connection, map_id: int) -> int | None:
     return session.execute(select(Map.version).where(Map.id == map_id)).scalar_one_or_none()
 
 
-_VERSION_SQL = "SELECT version FROM maps WHERE id = {}"
-
-
-def read_version(engine: Engine, map_id: int) -> int | None:
-    """:func:`current_version` on a pooled DBAPI connection: the read path's one query, without
-    the ORM's per-statement overhead (a tenth of the time on SQLite)."""
-    mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
+def _read_one(engine: Engine, sql: str, params: tuple) -> tuple | None:
+    """One row of one statement on a pooled DBAPI connection, without the ORM's per-statement
+    overhead (a tenth of the time on SQLite); a connection that fails is discarded."""
     conn = engine.raw_connection()
     try:
         cursor = conn.cursor()
-        cursor.execute(_VERSION_SQL.format(mark), (map_id,))
+        cursor.execute(sql, params)
         row = cursor.fetchone()
         cursor.close()
+    except Exception:
+        conn.invalidate()  # never hand a broken connection to the next reader
+        raise
     finally:
         conn.close()  # back to the pool, which ends any implicit transaction
+    return row
+
+
+def read_version(engine: Engine, map_id: int) -> int | None:
+    """:func:`current_version` as the read path's one query (see :func:`_read_one`)."""
+    mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
+    row = _read_one(engine, f"SELECT version FROM maps WHERE id = {mark}", (map_id,))
     return None if row is None else int(row[0])
 
 
 def ping(engine: Engine) -> None:
     """One round trip to the database (``SELECT 1``); raises if it is unreachable."""
-    conn = engine.raw_connection()
-    try:
-        cursor = conn.cursor()
-        cursor.execute("SELECT 1")
-        cursor.fetchone()
-        cursor.close()
-    finally:
-        conn.close()
+    _read_one(engine, "SELECT 1", ())
 
 
 def count_maps(session: Session) -> int:

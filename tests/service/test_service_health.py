@@ -18,7 +18,7 @@ def test_health_503_when_database_unreachable(
     client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     dead = create_engine("postgresql+psycopg://nobody@127.0.0.1:1/none", pool_pre_ping=False)
-    monkeypatch.setattr(client.app.state, "engine", dead)
+    monkeypatch.setattr(client.app.state, "reader", dead)
     assert_problem(client.get("/health"), 503, "database_unavailable")
 
 

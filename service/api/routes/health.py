@@ -18,7 +18,7 @@ router = APIRouter(tags=["health"])
 async def health(request: Request) -> HealthPublic:
     """Answer 200 when the database answers, else 503."""
     try:
-        await request.app.state.snapshots.io(store.ping, request.app.state.engine)
+        await request.app.state.snapshots.io(store.ping, request.app.state.reader)
     except Exception as exc:  # any failure to reach the database (driver errors included)
         raise ProblemError(
             status.HTTP_503_SERVICE_UNAVAILABLE,
