@@ -24,29 +24,29 @@ class SchemaOutdatedError(RuntimeError):
     """The database schema is not at the migrations' head and auto-migration is off."""
 
 
-def make_engine(settings: Settings) -> Engine:
+def make_engine(settings: Settings, *, pool_size: int | None = None) -> Engine:
     """An engine for the configured URL; SQLite gets WAL, foreign keys, BEGIN IMMEDIATE writers."""
     url = make_url(settings.database_url)
+    pool_size = pool_size or settings.pool_size
     if url.get_backend_name() == "sqlite":
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": settings.sqlite_busy_timeout_s},
-            pool_size=settings.pool_size,
-            max_overflow=settings.pool_size,
+            pool_size=pool_size,
+            max_overflow=pool_size,
         )
         _configure_sqlite(engine)
         return engine
-    return create_engine(
-        url, pool_size=settings.pool_size, max_overflow=settings.pool_size, pool_pre_ping=True
-    )
+    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=True)
 
 
 def make_reader(engine: Engine, settings: Settings) -> Engine:
-    """The engine for one-statement reads (version checks, pings). On PostgreSQL: a pool of
-    autocommit connections, so a read is one round trip (no BEGIN, no ROLLBACK, no pre-ping).
-    On SQLite: the engine itself, whose connections run a lone statement without BEGIN."""
-    if engine.dialect.name != "postgresql":
-        return engine
+    """The engine for one-statement reads (version checks, pings), with a pool of its own, so
+    a read never waits for a connection held by a writer. On PostgreSQL its connections are
+    autocommit (a read is one round trip: no BEGIN, no ROLLBACK, no pre-ping); on SQLite reads
+    run on the event loop, one at a time, so two connections are plenty."""
+    if engine.dialect.name == "sqlite":
+        return make_engine(settings, pool_size=2)
     return create_engine(
         engine.url,
         isolation_level="AUTOCOMMIT",

@@ -1,6 +1,7 @@
 """Many clients: serialised ingests per map, consistent readers, several workers on one database."""
 
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
@@ -165,3 +166,37 @@ def test_ingest_takes_the_write_lock_first(client, backend: str) -> None:
     else:
         locks = [i for i, s in enumerate(statements) if s.endswith("FOR UPDATE")]
         assert locks and locks[0] < writes[0] and "FROM maps" in statements[locks[0]]
+
+
+def test_readers_do_not_wait_for_a_writer(client, database_url: str, backend: str) -> None:
+    map_id = new_map(client, "held")
+    obs = {"observations": as_observations(walk(40))}
+    assert client.post(f"/v1/maps/{map_id}/observations", json=obs).status_code == 200
+    engine = create_engine(database_url)
+    try:
+        with engine.connect() as conn:
+            if backend == "sqlite":
+                conn.exec_driver_sql("BEGIN IMMEDIATE")  # the database's one write lock
+            conn.execute(
+                text("SELECT id FROM maps WHERE id = :i FOR UPDATE")
+                if backend == "postgresql"
+                else text("SELECT 1"),
+                {"i": map_id},
+            )
+            conn.execute(text("UPDATE maps SET name = 'held!' WHERE id = :i"), {"i": map_id})
+            t0 = time.perf_counter()
+            for path, body in [
+                (f"/v1/maps/{map_id}/locate", {"sensor": [0.0, 0.0]}),
+                (f"/v1/maps/{map_id}/plan", {"start": {"node": 0}, "goal": {"node": 1}}),
+                (f"/v1/maps/{map_id}/act", {"sensor": [0.0, 0.0], "goal": {"node": 1}}),
+            ]:
+                r = client.post(path, json=body)
+                assert r.status_code in (200, 422), r.text
+                assert r.json().get("version", 2) == 2
+            assert client.get(f"/v1/maps/{map_id}").json()["name"] == "held"  # not uncommitted
+            assert client.get(f"/v1/maps/{map_id}/snapshot").status_code == 200
+            assert client.get("/health").status_code == 200
+            assert time.perf_counter() - t0 < 5.0
+            conn.rollback()
+    finally:
+        engine.dispose()
