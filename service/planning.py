@@ -22,7 +22,15 @@ from service.schemas import (
 )
 from service.snapshots import SnapshotView
 from tgng.controller import control_motor
-from tgng.planner import Constraints, NoPath, goal_activation, parse_direction, plan, reachable_from
+from tgng.planner import (
+    Constraints,
+    GoalField,
+    NoPath,
+    goal_field,
+    parse_direction,
+    plan,
+    reachable_from,
+)
 
 
 def _unprocessable(code: str, detail: str, **extra: object) -> ProblemError:
@@ -134,13 +142,11 @@ def prepare(view: SnapshotView, body: PlanRequest | ActRequest) -> Query:
     )
 
 
-def activation(q: Query) -> np.ndarray:
-    """The goal activation (eq. 3), computed once per version, goal, constraints and gamma."""
-    a = q.view.cached(
-        q.key, lambda: goal_activation(q.view.graph, q.goal, q.constraints, gamma=q.body.gamma)
+def field(q: Query) -> GoalField:
+    """The goal activation (eq. 3) and best edges, once per version, goal, constraints, gamma."""
+    return q.view.cached(
+        q.key, lambda: goal_field(q.view.graph, q.goal, q.constraints, gamma=q.body.gamma)
     )
-    a.setflags(write=False)
-    return a
 
 
 def locate(view: SnapshotView, body: LocateRequest, max_k: int) -> LocateResult:
@@ -170,9 +176,7 @@ def plan_route(q: Query) -> PlanPublic:
     """The library's plan from start to goal under the constraints."""
     view, start, goal = q.view, q.start, q.goal
     try:
-        p = plan(
-            view.graph, start, goal, q.constraints, gamma=q.body.gamma, activation=activation(q)
-        )
+        p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
     except NoPath as exc:
         raise _unreachable(exc) from exc
     return PlanPublic(
@@ -192,7 +196,7 @@ def plan_route(q: Query) -> PlanPublic:
 def act(q: Query) -> ActPublic:
     """One control step: the active node and the motor vector to execute toward the goal."""
     view, node, goal, constraints = q.view, q.start, q.goal, q.constraints
-    a = activation(q)
+    a = field(q).activation
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:

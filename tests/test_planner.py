@@ -12,6 +12,7 @@ from tgng.planner import (
     NodeNotFound,
     NoPath,
     goal_activation,
+    goal_field,
     plan,
     propagate_activity,
     propagation_factors,
@@ -96,6 +97,18 @@ def test_duplicate_edges_are_rejected():
         graph_from(2, [(0, 1, [1.0, 0.0]), (1, 0, [-1.0, 0.0])])
 
 
+def test_goal_field_takes_each_nodes_best_edge_first_on_ties():
+    # 0 -> 1 -> 3 and 0 -> 2 -> 3 are equally good: the first edge of 0 wins
+    edges = [(0, 1, [1.0, 0.0]), (0, 2, [0.0, 1.0]), (1, 3, [1.0, 0.0]), (2, 3, [0.0, 1.0])]
+    g = graph_from(4, edges)
+    field = goal_field(g, 3, gamma=0.9)
+    targets = [int(g.indices[k]) if k >= 0 else -1 for k in field.next_edge]
+    assert targets == [1, 3, 3, -1]
+    assert plan(g, 0, 3, field=field).nodes == [0, 1, 3]
+    with pytest.raises(ValueError, match="toward node 3"):
+        plan(g, 0, 2, field=field)
+
+
 def test_plan_from_goal_to_itself_is_empty():
     g = graph_from(3, CHAIN)
     p = plan(g, 2, 2)
@@ -161,9 +174,10 @@ def test_equivalence_on_a_learned_map():
 def test_plan_realises_the_start_activation():
     traj = explore("teleport", 30_000, seed=3)
     g = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
-    a = goal_activation(g, 5)
+    field = goal_field(g, 5)
+    a = field.activation
     for start in range(0, g.n_nodes, 37):
         if a[start] > 0:
-            p = plan(g, start, 5, activation=a)
+            p = plan(g, start, 5, field=field)
             assert p.nodes[-1] == 5 and len(set(p.nodes)) == len(p.nodes)
             assert 0.9 ** p.hops == pytest.approx(p.activation)

@@ -23,7 +23,7 @@ from tgng._tgng_kernel import nearest
 from tgng.controller import MODES, motor_kernel
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import GAMMA, Constraints, NoPath, goal_activation, plan
+from tgng.planner import GAMMA, Constraints, NoPath, goal_field, plan
 from tgng.world import _kernels
 from tgng.world.env import DISTANCE_SCALE, STEP_LENGTH, _as_maze, _sensor_code, explore
 from tgng.world.maze import Maze
@@ -146,17 +146,17 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
     plus_x = l1 = 0.0
     pairs = 0
     for g, goal in enumerate(loc_nodes):
-        act = goal_activation(graph, goal, constraints, gamma=gamma)
+        field = goal_field(graph, goal, constraints, gamma=gamma)
         for s, start in enumerate(loc_nodes):
             if s == g:
                 continue
             pairs += 1
             with contextlib.suppress(NoPath):  # the planned length counts planned pairs
                 planned.append(plan(graph, start, goal, constraints, gamma=gamma,
-                                    activation=act).length)
+                                    field=field).length)
             ok, _, length, px, pl1 = _run_episode(
                 maze.grid, maze.exits, locations[s], code, distance_scale, float(noise), rng,
-                graph.nodes, graph.indptr, graph.indices, graph.motor, act, goal,
+                graph.nodes, graph.indptr, graph.indices, graph.motor, field.activation, goal,
                 mode == "weighted", int(max_steps), float(max_step))
             plus_x += px
             l1 += pl1

@@ -35,6 +35,8 @@ __all__ = [
     "NoPath",
     "NodeNotFound",
     "Plan",
+    "GoalField",
+    "goal_field",
     "propagation_factors",
     "goal_activation",
     "propagate_activity",
@@ -313,18 +315,68 @@ def reachable_from(graph: SensorimotorGraph, start: int) -> np.ndarray:
     return seen
 
 
+@dataclass(frozen=True, eq=False)
+class GoalField:
+    r"""Everything a plan toward one goal needs, computed once per goal and constraints.
+
+    Attributes
+    ----------
+    goal : int
+    activation : ndarray, shape (N,)
+        The fixed point of eq. 3 (:func:`goal_activation`).
+    next_edge : ndarray of int64, shape (N,)
+        For each node, the out-edge (position in ``graph.indices``) maximising
+        :math:`\gamma_{ij} a_j - e`, the term that set :math:`a_i` in eq. 3 (the
+        first such edge on a tie); -1 at the goal and where the activation is 0.
+    """
+
+    goal: int
+    activation: np.ndarray
+    next_edge: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.activation.setflags(write=False)
+        self.next_edge.setflags(write=False)
+
+
+def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
+               *, gamma: float = GAMMA) -> GoalField:
+    """The goal activation and every node's best out-edge toward ``goal``.
+
+    Raises
+    ------
+    NodeNotFound
+        If ``goal`` is not a node.
+    """
+    a = goal_activation(graph, goal, constraints, gamma=gamma)
+    goal = int(goal)
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    effort = constraints.effort if constraints else 0.0
+    score = factor * a[graph.indices] - effort
+    # Sorting by source, then by score descending (stably, so the first edge wins a
+    # tie) puts each node's best out-edge at the start of its CSR segment.
+    order = np.lexsort((-score, graph.sources))
+    next_edge = np.full(graph.n_nodes, -1, dtype=np.int64)
+    has_edges = np.diff(graph.indptr) > 0
+    next_edge[has_edges] = order[graph.indptr[:-1][has_edges]]
+    next_edge[~(a > 0)] = -1
+    next_edge[goal] = -1
+    return GoalField(goal=goal, activation=a, next_edge=next_edge)
+
+
 def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints | None = None,
-         *, gamma: float = GAMMA, activation: np.ndarray | None = None) -> Plan:
-    """Plan from ``start`` to ``goal``: follow the edge of highest propagated activity.
+         *, gamma: float = GAMMA, field: GoalField | None = None) -> Plan:
+    r"""Plan from ``start`` to ``goal``: follow the edge of highest propagated activity.
 
     From each node the plan takes the out-edge maximising
-    :math:`\\gamma_{ij} a_j` (the term that set :math:`a_i` in eq. 3), so the path
-    realises the start's activation exactly.
+    :math:`\gamma_{ij} a_j - e` (the term that set :math:`a_i` in eq. 3), so the
+    path realises the start's activation exactly.
 
     Parameters
     ----------
-    activation : ndarray, optional
-        A precomputed :func:`goal_activation` for this goal and constraints.
+    field : GoalField, optional
+        A precomputed :func:`goal_field` for this goal, constraints and gamma
+        (planning many starts toward one goal then costs a walk per plan).
 
     Raises
     ------
@@ -339,20 +391,21 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     constraints = constraints or Constraints()
     if start in constraints.avoid_nodes:
         raise NoPath(f"start node {start} is one of the avoided nodes", "constraints")
-    a = goal_activation(graph, goal, constraints, gamma=gamma) if activation is None else activation
+    if field is None:
+        field = goal_field(graph, goal, constraints, gamma=gamma)
+    elif field.goal != goal:
+        raise ValueError(f"the field is toward node {field.goal}, not {goal}")
+    a = field.activation
     if not a[start] > 0:
         if reachable_from(graph, start)[goal]:
             raise NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
         raise NoPath(f"the map has no path from node {start} to node {goal}", "map")
-    factor = propagation_factors(graph, constraints, gamma=gamma)
-    effort = constraints.effort
     nodes, edges = [start], []
     i = start
     # Invariant: a strictly increases along the path (gamma_ij a_j - e = a_i <= ... < 1),
     # so the walk visits no node twice and ends at the goal within N hops.
     while i != goal:
-        sl = graph.out_edges(i)
-        k = sl.start + int(np.argmax(factor[sl] * a[graph.indices[sl]] - effort))
+        k = int(field.next_edge[i])
         i = int(graph.indices[k])
         nodes.append(i)
         edges.append(k)

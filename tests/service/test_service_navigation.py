@@ -261,13 +261,13 @@ def test_act_reuses_the_plan_until_the_map_changes(
     client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = []
-    real = service.planning.goal_activation
+    real = service.planning.goal_field
 
     def counting(*args, **kwargs):
         calls.append(args[1])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(service.planning, "goal_activation", counting)
+    monkeypatch.setattr(service.planning, "goal_field", counting)
     stream = walk(120, seed=9)
     map_id = new_map(client)
     obs = as_observations(stream)
