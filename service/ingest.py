@@ -39,6 +39,16 @@ def loads_strict(text: bytes | str) -> Any:
     return orjson.loads(text)
 
 
+def load_json(body: bytes, what: str) -> Any:
+    """Strict JSON of a whole body, or the 400 ``malformed_json`` problem naming ``what``."""
+    try:
+        return loads_strict(body)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProblemError(
+            status.HTTP_400_BAD_REQUEST, "malformed_json", f"{what} is not valid JSON: {exc}"
+        ) from exc
+
+
 def _bad(detail: str, line: int, index: int) -> ProblemError:
     return ProblemError(
         status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -76,12 +86,7 @@ def parse_stream(
     media = content_type.split(";", 1)[0].strip().lower()
     expected_steps: Any = None
     if media in JSON_TYPES:
-        try:
-            doc = loads_strict(body)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ProblemError(
-                status.HTTP_400_BAD_REQUEST, "malformed_json", f"the body is not valid JSON: {exc}"
-            ) from exc
+        doc = load_json(body, "the body")
         if not isinstance(doc, dict) or not isinstance(doc.get("observations"), list):
             raise ProblemError(
                 status.HTTP_422_UNPROCESSABLE_CONTENT,

@@ -13,7 +13,7 @@ from service import export, store
 from service.api.deps import MapId, SessionDep, SettingsDep
 from service.api.routes.maps import to_public
 from service.errors import ProblemError
-from service.ingest import JSON_TYPES, loads_strict
+from service.ingest import JSON_TYPES, load_json
 from service.learner import model_from_state
 from service.params import TGNGParams
 from service.schemas import MapPublic
@@ -95,12 +95,7 @@ async def import_map(request: Request, session: SessionDep, settings: SettingsDe
     body = await request.body()
 
     def create() -> MapPublic:
-        try:
-            data = loads_strict(body)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ProblemError(
-                status.HTTP_400_BAD_REQUEST, "malformed_json", f"not valid JSON: {exc}"
-            ) from exc
+        data = load_json(body, "the snapshot")
         name, d, m, state = export.from_node_link(data, max_nodes=settings.max_nodes_import)
         try:
             TGNGParams.model_validate(state["params"])
