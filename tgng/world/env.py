@@ -215,9 +215,10 @@ def explore(
     noise : float
         Standard deviation of Gaussian sensor noise, sensor units.
     step_length : float
-        Length of every step, blocks. The default 0.5 makes random exploration
-        visit every free block of the shipped mazes within about 8,000-15,000
-        steps, as in the paper's footnote 3 (see ``benchmarks/exploration_coverage.py``).
+        Length of every step, blocks. With the default 0.5, random exploration
+        visits every free block of the shipped ``maze`` within a median of
+        12,984 steps (20 seeds; 7,306 in ``teleport``, 5,704 in ``empty``), the
+        range of the paper's footnote 3 (``benchmarks/exploration_coverage.py``).
     p : float
         Probability of a change of heading per step.
     distance_scale : float
