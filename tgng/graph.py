@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import networkx as nx
@@ -91,10 +92,12 @@ class SensorimotorGraph:
         """Number of nodes."""
         return len(self.nodes)
 
-    @property
+    @cached_property
     def sources(self) -> np.ndarray:
-        """Source node of each out-edge, shape (nnz,)."""
-        return np.repeat(np.arange(self.n_nodes), np.diff(self.indptr))
+        """Source node of each out-edge, shape (nnz,) (computed once, read-only)."""
+        src = np.repeat(np.arange(self.n_nodes), np.diff(self.indptr))
+        src.setflags(write=False)
+        return src
 
     def out_edges(self, i: int) -> slice:
         """The positions of node ``i``'s out-edges in ``indices``/``motor``."""

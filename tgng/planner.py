@@ -216,17 +216,21 @@ def goal_activation(graph: SensorimotorGraph, goal: int, constraints: Constraint
         If ``goal`` is not a node.
     """
     goal = _check_node(graph, goal, "goal")
-    factor = propagation_factors(graph, constraints, gamma=gamma)
+    return _fixed_point(graph, goal, constraints,
+                        propagation_factors(graph, constraints, gamma=gamma))
+
+
+def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints | None,
+                 factor: np.ndarray) -> np.ndarray:
+    """:func:`goal_activation` for precomputed propagation factors."""
     effort = constraints.effort if constraints else 0.0
     if constraints and goal in constraints.avoid_nodes:
         return np.zeros(graph.n_nodes)
     if effort == 0.0:
         keep = factor > 0
-        # Reversed graph: an edge j <- i of weight -log gamma_ij (0 where gamma_ij = 1;
-        # scipy would read an explicit 0 as "no edge", so use the smallest positive).
-        w = -np.log(factor[keep])
-        w[w == 0] = np.finfo(float).tiny
-        rev = csr_matrix((w, (graph.indices[keep], graph.sources[keep])),
+        # Reversed graph: an edge j <- i of weight -log gamma_ij, > 0 since gamma_ij < 1
+        # (scipy would read an explicit 0 as "no edge").
+        rev = csr_matrix((-np.log(factor[keep]), (graph.indices[keep], graph.sources[keep])),
                          shape=(graph.n_nodes, graph.n_nodes))
         dist = dijkstra(rev, directed=True, indices=goal)
         return np.exp(-dist)
@@ -348,9 +352,9 @@ def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | N
     NodeNotFound
         If ``goal`` is not a node.
     """
-    a = goal_activation(graph, goal, constraints, gamma=gamma)
-    goal = int(goal)
+    goal = _check_node(graph, goal, "goal")
     factor = propagation_factors(graph, constraints, gamma=gamma)
+    a = _fixed_point(graph, goal, constraints, factor)
     effort = constraints.effort if constraints else 0.0
     score = factor * a[graph.indices] - effort
     # Sorting by source, then by score descending (stably, so the first edge wins a
