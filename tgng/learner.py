@@ -257,15 +257,17 @@ class TGNG:
         return self
 
     # ------------------------------------------------------------ storage
-    def _allocate(self, d: int, m: int, nodes: int = 256, degree: int = 16) -> None:
+    def _allocate(self, d: int, m: int, nodes: int = 256, degree: int = 16,
+                  edges: int | None = None) -> None:
+        edges = 4 * nodes if edges is None else edges
         self._W = np.zeros((nodes, d))
         self._adj = np.full((nodes, degree), -1, dtype=np.int64)
         self._adj_edge = np.full((nodes, degree), -1, dtype=np.int64)
         self._degree = np.zeros(nodes, dtype=np.int64)
-        self._ends = np.zeros((4 * nodes, 2), dtype=np.int64)
-        self._exp = np.zeros((4 * nodes, 2))
-        self._mv = np.zeros((4 * nodes, 2, m))
-        self._age = np.zeros(4 * nodes)
+        self._ends = np.zeros((edges, 2), dtype=np.int64)
+        self._exp = np.zeros((edges, 2))
+        self._mv = np.zeros((edges, 2, m))
+        self._age = np.zeros(edges)
         self._counts = np.zeros(2, dtype=np.int64)
         self._scalars = np.zeros(3)
         self._prev = np.array([-1, 0], dtype=np.int64)
@@ -317,8 +319,11 @@ class TGNG:
         self._adj_edge[linked] = new_id[self._adj_edge[linked]]
         self._counts[1] = kept
 
-    def _alive(self) -> np.ndarray:
-        return self._ends[: self._counts[1], 0] >= 0
+    def _live(self, a: np.ndarray) -> np.ndarray:
+        """The rows of an edge array that belong to edges not removed, in creation order."""
+        self._check_fitted()
+        used = self._counts[1]
+        return a[:used][self._ends[:used, 0] >= 0]
 
     # ------------------------------------------------------- learned state
     def _check_fitted(self) -> None:
@@ -332,23 +337,19 @@ class TGNG:
 
     @property
     def edges_(self) -> np.ndarray:
-        self._check_fitted()
-        return self._ends[: self._counts[1]][self._alive()]
+        return self._live(self._ends)
 
     @property
     def experience_(self) -> np.ndarray:
-        self._check_fitted()
-        return self._exp[: self._counts[1]][self._alive()]
+        return self._live(self._exp)
 
     @property
     def motors_(self) -> np.ndarray:
-        self._check_fitted()
-        return self._mv[: self._counts[1]][self._alive()]
+        return self._live(self._mv)
 
     @property
     def age_(self) -> np.ndarray:
-        self._check_fitted()
-        return self._age[: self._counts[1]][self._alive()]
+        return self._live(self._age)
 
     @property
     def error_(self) -> float:
@@ -443,12 +444,8 @@ class TGNG:
         motors = motors.reshape(E, 2, m)
         degree = np.bincount(edges.ravel(), minlength=N) if E else np.zeros(N, dtype=np.int64)
         max_deg = max(16, 1 << int(degree.max() + 2).bit_length())
-        model._allocate(d, m, nodes=max(256, 2 * N), degree=max_deg)
-        cap_e = max(4 * model._W.shape[0], 2 * E)
-        model._ends = np.zeros((cap_e, 2), dtype=np.int64)
-        model._exp = np.zeros((cap_e, 2))
-        model._mv = np.zeros((cap_e, 2, m))
-        model._age = np.zeros(cap_e)
+        cap_n = max(256, 2 * N)
+        model._allocate(d, m, nodes=cap_n, degree=max_deg, edges=max(4 * cap_n, 2 * E))
         age = np.asarray(state["age"], dtype=np.float64).reshape(-1)
         if age.shape != (E,):
             raise ValueError("state age and edges disagree in length")
