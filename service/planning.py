@@ -27,9 +27,9 @@ from tgng.planner import (
     GoalField,
     NoPath,
     goal_field,
+    no_path,
     parse_direction,
     plan,
-    reachable_from,
 )
 
 
@@ -200,11 +200,7 @@ def act(q: Query) -> ActPublic:
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:
-        if node in constraints.avoid_nodes or reachable_from(view.graph, node)[goal]:
-            raise _unreachable(
-                NoPath(f"the constraints cut node {goal} off from node {node}", "constraints")
-            )
-        raise _unreachable(NoPath(f"the map has no path from node {node} to node {goal}", "map"))
+        raise _unreachable(no_path(view.graph, node, goal, constraints))
     else:
         motor = control_motor(view.graph, a, node, mode=q.body.mode)
     return ActPublic(

@@ -43,6 +43,7 @@ __all__ = [
     "plan",
     "parse_direction",
     "reachable_from",
+    "no_path",
 ]
 
 #: Default :math:`\gamma`, the activity kept per traversed edge.
@@ -319,6 +320,20 @@ def reachable_from(graph: SensorimotorGraph, start: int) -> np.ndarray:
     return seen
 
 
+def no_path(graph: SensorimotorGraph, start: int, goal: int,
+            constraints: Constraints | None = None) -> NoPath:
+    """The :class:`NoPath` for a start that has no activation toward ``goal``.
+
+    Its ``reason`` is ``"constraints"`` if the start is avoided or the map has a
+    path that the constraints cut, else ``"map"``.
+    """
+    if constraints and start in constraints.avoid_nodes:
+        return NoPath(f"start node {start} is one of the avoided nodes", "constraints")
+    if reachable_from(graph, start)[goal]:
+        return NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
+    return NoPath(f"the map has no path from node {start} to node {goal}", "map")
+
+
 @dataclass(frozen=True, eq=False)
 class GoalField:
     r"""Everything a plan toward one goal needs, computed once per goal and constraints.
@@ -394,16 +409,14 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     goal = _check_node(graph, goal, "goal")
     constraints = constraints or Constraints()
     if start in constraints.avoid_nodes:
-        raise NoPath(f"start node {start} is one of the avoided nodes", "constraints")
+        raise no_path(graph, start, goal, constraints)
     if field is None:
         field = goal_field(graph, goal, constraints, gamma=gamma)
     elif field.goal != goal:
         raise ValueError(f"the field is toward node {field.goal}, not {goal}")
     a = field.activation
     if not a[start] > 0:
-        if reachable_from(graph, start)[goal]:
-            raise NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
-        raise NoPath(f"the map has no path from node {start} to node {goal}", "map")
+        raise no_path(graph, start, goal, constraints)
     nodes, edges = [start], []
     i = start
     # Invariant: a strictly increases along the path (gamma_ij a_j - e = a_i <= ... < 1),
