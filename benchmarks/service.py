@@ -21,6 +21,7 @@ The load generator is bounded in requests and time and only connects to 127.0.0.
 import argparse
 import asyncio
 import json
+import math
 import os
 import socket
 import statistics
@@ -30,6 +31,7 @@ import tempfile
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -94,45 +96,83 @@ def start_server(port: int, database_url: str, workers: int) -> subprocess.Popen
     raise RuntimeError("server did not start")
 
 
-async def _one_connection(
-    port: int,
-    bodies: list[tuple[str, bytes | None]],
-    stop_at: float,
-    budget: list[int],
-    latencies: list[float],
-    errors: list[int],
-) -> None:
-    reader, writer = await asyncio.open_connection(HOST, port)
-    i = 0
+class _Connection(asyncio.Protocol):
+    """One keep-alive connection of the closed loop: it sends its next request as soon as the
+    previous response is complete. A protocol, not streams, so the client's own cost per request
+    stays small beside the server's (both share this machine's cores)."""
+
+    def __init__(
+        self, requests: list[bytes], stop_at: float, budget: list[int], done: asyncio.Future
+    ) -> None:
+        self.requests, self.stop_at, self.budget, self.done = requests, stop_at, budget, done
+        self.i = 0
+        self.buffer = b""
+        self.latencies: list[float] = []
+        self.statuses: list[int] = []
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport
+        self._send()
+
+    def _send(self) -> None:
+        if time.perf_counter() >= self.stop_at or self.budget[0] <= 0:
+            self.transport.close()
+            return
+        self.budget[0] -= 1
+        self.t0 = time.perf_counter()
+        self.transport.write(self.requests[self.i % len(self.requests)])
+        self.i += 1
+
+    def data_received(self, data: bytes) -> None:
+        self.buffer += data
+        end = self.buffer.find(b"\r\n\r\n")
+        if end < 0:
+            return
+        head = self.buffer[:end].lower().split(b"\r\n")
+        length = None
+        for line in head[1:]:
+            name, _, value = line.partition(b":")
+            if name == b"content-length":
+                length = int(value)
+        if length is None:
+            raise RuntimeError("a response without Content-Length")
+        if len(self.buffer) < end + 4 + length:
+            return
+        self.latencies.append(time.perf_counter() - self.t0)
+        self.statuses.append(int(head[0][9:12]))
+        self.buffer = self.buffer[end + 4 + length :]
+        self._send()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.done.done():
+            self.done.set_result(exc)
+
+
+def _encode(path: str, body: bytes | None) -> bytes:
+    if body is None:
+        return f"GET {path} HTTP/1.1\r\nHost: {HOST}\r\n\r\n".encode()
+    return (
+        f"POST {path} HTTP/1.1\r\nHost: {HOST}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    ).encode() + body
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (Linux /proc), or NaN where there is none."""
     try:
-        while time.perf_counter() < stop_at and budget[0] > 0:
-            budget[0] -= 1
-            path, body = bodies[i % len(bodies)]
-            i += 1
-            if body is None:
-                head = f"GET {path} HTTP/1.1\r\nHost: {HOST}\r\n\r\n".encode()
-            else:
-                head = (
-                    f"POST {path} HTTP/1.1\r\nHost: {HOST}\r\nContent-Type: application/json\r\n"
-                    f"Content-Length: {len(body)}\r\n\r\n"
-                ).encode() + body
-            t0 = time.perf_counter()
-            writer.write(head)
-            status_line = await reader.readline()
-            length = 0
-            while True:
-                line = await reader.readline()
-                if line in (b"\r\n", b""):
-                    break
-                name, _, value = line.decode().partition(":")
-                if name.lower() == "content-length":
-                    length = int(value)
-            await reader.readexactly(length)
-            latencies.append(time.perf_counter() - t0)
-            if not status_line.startswith(b"HTTP/1.1 200"):
-                errors.append(int(status_line.split()[1]))
-    finally:
-        writer.close()
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def process_tree(pid: int) -> list[int]:
+    """A process and its children (the workers of ``uvicorn --workers N``), Linux only."""
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return [pid]
+    return [pid, *(q for c in children for q in process_tree(int(c)))]
 
 
 def load(
@@ -141,34 +181,60 @@ def load(
     concurrency: int,
     duration: float,
     max_requests: int,
+    server_pids: list[int],
 ) -> dict[str, float]:
-    """Closed-loop load: ``concurrency`` connections, each sending its next request on reply."""
-    latencies: list[float] = []
-    errors: list[int] = []
+    """Closed-loop load: ``concurrency`` connections, each sending its next request on reply.
+
+    Besides latency and throughput, it reports the CPU time per request spent by the server's
+    processes and by this client, so a reader can see which side bounds the throughput."""
+    requests = [_encode(path, body) for path, body in bodies]
     budget = [max_requests]
 
-    async def run() -> float:
+    async def run() -> tuple[float, list[_Connection]]:
+        loop = asyncio.get_running_loop()
         stop_at = time.perf_counter() + duration
         t0 = time.perf_counter()
-        offsets = [bodies[k::concurrency] for k in range(concurrency)]
-        await asyncio.gather(
-            *(
-                _one_connection(port, offsets[k] or bodies, stop_at, budget, latencies, errors)
-                for k in range(concurrency)
+        conns, waits = [], []
+        for k in range(concurrency):
+            done = loop.create_future()
+            mine = requests[k::concurrency] or requests
+            _, conn = await loop.create_connection(
+                lambda mine=mine, done=done: _Connection(mine, stop_at, budget, done), HOST, port
             )
-        )
-        return time.perf_counter() - t0
+            conns.append(conn)
+            waits.append(done)
+        failures = [exc for exc in await asyncio.gather(*waits) if exc is not None]
+        if failures:
+            raise RuntimeError(f"connection failed: {failures[0]!r}")
+        return time.perf_counter() - t0, conns
 
-    elapsed = asyncio.run(run())
-    if errors:
-        raise RuntimeError(f"{len(errors)} requests failed, statuses {sorted(set(errors))}")
-    ms = np.array(latencies) * 1000
+    server0 = sum(_cpu_seconds(pid) for pid in server_pids)
+    client0 = time.process_time()
+    elapsed, conns = _run(run())
+    client_s = time.process_time() - client0
+    server_s = sum(_cpu_seconds(pid) for pid in server_pids) - server0
+    statuses = [s for c in conns for s in c.statuses]
+    bad = [s for s in statuses if s != 200]
+    if bad:
+        raise RuntimeError(f"{len(bad)} requests failed, statuses {sorted(set(bad))}")
+    ms = np.array([t for c in conns for t in c.latencies]) * 1000
     return {
         "p50_ms": float(np.percentile(ms, 50)),
         "p99_ms": float(np.percentile(ms, 99)),
         "rps": len(ms) / elapsed,
         "n": len(ms),
+        "server_cpu_us": server_s / len(ms) * 1e6,
+        "client_cpu_us": client_s / len(ms) * 1e6,
     }
+
+
+def _run(coro: Any) -> Any:
+    """Run on uvloop where it is installed (it comes with the service extra), else asyncio."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(coro)
+    return uvloop.run(coro)
 
 
 def observations(tr, lo: int, hi: int) -> list[dict]:
@@ -286,10 +352,11 @@ def main() -> int:
         # Plans may be unreachable for a few starts; keep only those the service answers with 200.
         plan_bodies = [b for b in plan_bodies[:400] if request(port, "POST", b[0], b[1])[0] == 200]
         act_bodies = [b for b in act_bodies[:400] if request(port, "POST", b[0], b[1])[0] == 200]
-        cold_bodies = [b for b in cold_bodies if True]
+
+        pids = process_tree(server.pid)
 
         def phase(name: str, bodies: list) -> dict:
-            return load(port, bodies, args.concurrency, args.duration, args.max_requests)
+            return load(port, bodies, args.concurrency, args.duration, args.max_requests, pids)
 
         health = phase("health", [("/health", None)])
         plan = phase("plan", plan_bodies)
@@ -298,18 +365,17 @@ def main() -> int:
         cold = phase("plan_cold", cold_ok)
         health2 = phase("health", [("/health", None)])
         health_rps = statistics.median([health["rps"], health2["rps"]])
-        print(f"plan_p50_ms: {plan['p50_ms']:.2f}")
-        print(f"plan_p99_ms: {plan['p99_ms']:.2f}")
-        print(f"plan_rps: {plan['rps']:.0f}")
-        print(f"act_p50_ms: {act['p50_ms']:.2f}")
-        print(f"act_p99_ms: {act['p99_ms']:.2f}")
-        print(f"act_rps: {act['rps']:.0f}")
-        print(f"plan_cold_p50_ms: {cold['p50_ms']:.2f}")
-        print(f"plan_cold_p99_ms: {cold['p99_ms']:.2f}")
-        print(f"plan_cold_rps: {cold['rps']:.0f}")
+        for name, r in (("plan", plan), ("act", act), ("plan_cold", cold)):
+            print(f"{name}_p50_ms: {r['p50_ms']:.2f}")
+            print(f"{name}_p99_ms: {r['p99_ms']:.2f}")
+            print(f"{name}_rps: {r['rps']:.0f}")
         print(f"health_p50_ms: {health['p50_ms']:.2f}")
         print(f"health_rps: {health_rps:.0f}")
         print(f"plan_rps_over_health: {plan['rps'] / health_rps:.2f}")
+        # CPU time per request, server (all its processes) and this client: which side is busy.
+        for name, r in (("health", health), ("plan", plan), ("act", act)):
+            print(f"{name}_server_cpu_us: {r['server_cpu_us']:.0f}")
+            print(f"{name}_client_cpu_us: {r['client_cpu_us']:.0f}")
         print(f"concurrency: {args.concurrency}")
         print(f"workers: {args.workers}")
     finally:
