@@ -104,15 +104,26 @@ def test_goal_field_takes_each_nodes_best_edge_first_on_ties():
     field = goal_field(g, 3, gamma=0.9)
     targets = [int(g.indices[k]) if k >= 0 else -1 for k in field.next_edge]
     assert targets == [1, 3, 3, -1]
+    assert field.next_node.tolist() == targets
+    assert field.walk == (field.next_edge.tolist(), targets)
     assert plan(g, 0, 3, field=field).nodes == [0, 1, 3]
     with pytest.raises(ValueError, match="toward node 3"):
         plan(g, 0, 2, field=field)
+
+
+def test_goal_field_on_a_map_without_edges():
+    g = SensorimotorGraph.from_edges(np.zeros((3, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
+                                     np.zeros((0, 2, 2)))
+    field = goal_field(g, 1)
+    assert field.activation.tolist() == [0.0, 1.0, 0.0]
+    assert field.next_edge.tolist() == field.next_node.tolist() == [-1, -1, -1]
 
 
 def test_plan_from_goal_to_itself_is_empty():
     g = graph_from(3, CHAIN)
     p = plan(g, 2, 2)
     assert p.nodes == [2] and p.hops == 0 and p.cost == 0.0 and p.motors.shape == (0, 2)
+    assert p.length == 0.0
 
 
 @pytest.mark.parametrize(

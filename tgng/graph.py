@@ -99,6 +99,13 @@ class SensorimotorGraph:
         src.setflags(write=False)
         return src
 
+    @cached_property
+    def motor_norm(self) -> np.ndarray:
+        """Euclidean norm of each out-edge's motor vector, shape (nnz,) (computed once)."""
+        norm = np.linalg.norm(self.motor, axis=1)
+        norm.setflags(write=False)
+        return norm
+
     def out_edges(self, i: int) -> slice:
         """The positions of node ``i``'s out-edges in ``indices``/``motor``."""
         return slice(int(self.indptr[i]), int(self.indptr[i + 1]))

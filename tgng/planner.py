@@ -21,6 +21,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from itertools import count
 
 import numpy as np
@@ -347,15 +348,25 @@ class GoalField:
         For each node, the out-edge (position in ``graph.indices``) maximising
         :math:`\gamma_{ij} a_j - e`, the term that set :math:`a_i` in eq. 3 (the
         first such edge on a tie); -1 at the goal and where the activation is 0.
+    next_node : ndarray of int64, shape (N,)
+        The target of ``next_edge`` (-1 where it is -1).
     """
 
     goal: int
     activation: np.ndarray
     next_edge: np.ndarray
+    next_node: np.ndarray
 
     def __post_init__(self) -> None:
         self.activation.setflags(write=False)
         self.next_edge.setflags(write=False)
+        self.next_node.setflags(write=False)
+
+    @cached_property
+    def walk(self) -> tuple[list[int], list[int]]:
+        """``next_edge`` and ``next_node`` as lists: a plan walks them hop by hop, and
+        indexing a list is several times faster than indexing an array element."""
+        return self.next_edge.tolist(), self.next_node.tolist()
 
 
 def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
@@ -380,7 +391,10 @@ def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | N
     next_edge[has_edges] = order[graph.indptr[:-1][has_edges]]
     next_edge[~(a > 0)] = -1
     next_edge[goal] = -1
-    return GoalField(goal=goal, activation=a, next_edge=next_edge)
+    next_node = np.full(graph.n_nodes, -1, dtype=np.int64)
+    has_next = next_edge >= 0
+    next_node[has_next] = graph.indices[next_edge[has_next]]
+    return GoalField(goal=goal, activation=a, next_edge=next_edge, next_node=next_node)
 
 
 def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints | None = None,
@@ -417,18 +431,18 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     a = field.activation
     if not a[start] > 0:
         raise no_path(graph, start, goal, constraints)
+    next_edge, next_node = field.walk
     nodes, edges = [start], []
     i = start
     # Invariant: a strictly increases along the path (gamma_ij a_j - e = a_i <= ... < 1),
     # so the walk visits no node twice and ends at the goal within N hops.
     while i != goal:
-        k = int(field.next_edge[i])
-        i = int(graph.indices[k])
+        k = next_edge[i]
+        i = next_node[i]
         nodes.append(i)
         edges.append(k)
         if len(nodes) > graph.n_nodes:  # pragma: no cover - guarded by the invariant
             raise RuntimeError("plan did not converge; activation is not a fixed point")
-    motors = graph.motor[edges] if edges else np.zeros((0, graph.motor.shape[1]))
     act = float(a[start])
-    return Plan(nodes=nodes, motors=np.array(motors), activation=act, cost=-math.log(act),
-                length=float(np.linalg.norm(motors, axis=1).sum()))
+    return Plan(nodes=nodes, motors=graph.motor[edges], activation=act, cost=-math.log(act),
+                length=float(graph.motor_norm[edges].sum()))
