@@ -66,6 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            app.state.snapshots.versions.close()
             reader.dispose()
             engine.dispose()
 

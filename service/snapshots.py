@@ -1,7 +1,8 @@
 """Immutable in-memory views of map versions (CSR graph + KD-tree), shared by all readers.
 
-A reader asks the database for the map's committed version (one primary-key lookup) and uses the
-cached view if it is of that version; otherwise it builds one from the rows of a single
+A reader asks the database for the map's committed version (:class:`service.store.VersionReader`:
+on SQLite a change counter, on PostgreSQL one primary-key lookup) and uses the cached view if it
+is of that version; otherwise it builds one from the rows of a single
 consistent read transaction. Views are never modified, only replaced, so a reader can never see a
 half-applied ingest, and reading never waits for a writer.
 """
@@ -82,7 +83,7 @@ class SnapshotCache:
     def __init__(
         self, reader: Engine, factory: sessionmaker[Session], cache_size: int = 256
     ) -> None:
-        self._reader = reader
+        self.versions = store.VersionReader(reader)
         # A SQLite version check reads a local file in microseconds: do it on the event loop.
         # Over a network (PostgreSQL) it goes to the threadpool so the loop never waits on it.
         self.inline_io = reader.dialect.name == "sqlite"
@@ -120,7 +121,7 @@ class SnapshotCache:
 
     async def get(self, map_id: int) -> SnapshotView:
         """The view of the map's newest committed version (404 if there is no such map)."""
-        version = await self.io(store.read_version, self._reader, map_id)
+        version = await self.io(self.versions.read, map_id)
         if version is None:
             self.evict(map_id)
             raise store.not_found(map_id)

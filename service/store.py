@@ -4,6 +4,7 @@ Vectors are stored as little-endian float64 bytes, so every float round-trips bi
 SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
 """
 
+import threading
 from typing import Any
 
 import numpy as np
@@ -100,6 +101,73 @@ def read_version(engine: Engine, map_id: int) -> int | None:
     mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
     row = _read_one(engine, f"SELECT version FROM maps WHERE id = {mark}", (map_id,))
     return None if row is None else int(row[0])
+
+
+class VersionReader:
+    """The committed version of a map, as the read path asks before every answer.
+
+    On a SQLite file it keeps a connection of its own and first asks ``PRAGMA data_version``,
+    SQLite's documented cache check: the number changes whenever any other connection (of any
+    process) commits. While it is unchanged no commit has happened, so the versions read since
+    it last changed are still the committed ones, and a check is one pragma on a connection
+    already at hand instead of a query on a pooled one. Elsewhere (PostgreSQL, in-memory
+    SQLite) every call is :func:`read_version`.
+    """
+
+    _MAX_KNOWN = 10_000  # versions remembered between two commits (unknown ids included)
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        url = engine.url
+        self.uses_change_counter = url.get_backend_name() == "sqlite" and url.database not in (
+            None,
+            "",
+            ":memory:",
+        )
+        self._lock = threading.Lock()
+        self._connection: Any = None  # the pool's connection, detached: never shared
+        self._data_version: int | None = None
+        self._known: dict[int, int | None] = {}
+
+    def read(self, map_id: int) -> int | None:
+        """The map's committed version, or None if it does not exist."""
+        if not self.uses_change_counter:
+            return read_version(self._engine, map_id)
+        with self._lock:
+            try:
+                return self._read(map_id)
+            except Exception:
+                self._close()  # a fresh connection next time
+                raise
+
+    def _read(self, map_id: int) -> int | None:
+        if self._connection is None:
+            self._connection = self._engine.raw_connection()
+            self._connection.detach()
+            self._data_version = None
+        dbapi = self._connection.dbapi_connection
+        (data_version,) = dbapi.execute("PRAGMA data_version").fetchone()
+        if data_version != self._data_version or len(self._known) >= self._MAX_KNOWN:
+            self._known.clear()
+            self._data_version = data_version
+        if map_id not in self._known:
+            # Read after the counter: a commit in between makes this newer, never older, and
+            # changes the counter, so the next call reads again.
+            row = dbapi.execute("SELECT version FROM maps WHERE id = ?", (map_id,)).fetchone()
+            self._known[map_id] = None if row is None else int(row[0])
+        return self._known[map_id]
+
+    def _close(self) -> None:
+        if self._connection is not None:
+            try:
+                self._connection.close()
+            finally:
+                self._connection = None
+
+    def close(self) -> None:
+        """Close the connection of its own, if it has one."""
+        with self._lock:
+            self._close()
 
 
 def ping(engine: Engine) -> None:
