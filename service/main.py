@@ -36,7 +36,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
             title=app.title, version=app.version, description=app.description, routes=app.routes
         )
         schemas = spec.setdefault("components", {}).setdefault("schemas", {})
-        for model in observations.OPENAPI_MODELS:
+        for model in (*observations.OPENAPI_MODELS, *navigation.OPENAPI_MODELS):
             schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
             schemas.update(schema.pop("$defs", {}))
             schemas[model.__name__] = schema
@@ -80,7 +80,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
-    for module in (health, maps, snapshots, observations, navigation):
+    # The read path first: FastAPI matches an included router's routes one by one, so the
+    # routes an agent calls at every step are tried before all others.
+    for module in (navigation, health, maps, snapshots, observations):
         app.include_router(module.router)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

@@ -1,7 +1,9 @@
 """Answering locate, plan and act on a snapshot view with tgng.planner and tgng.controller:
-requests are localised, constraints translated, and goal activations cached per version."""
+requests are localised, constraints translated, and goal activations cached per version.
 
-import json
+Answers are built with ``model_construct``: their values come from the map's own arrays, so
+validating them again would only cost time on the hot path (the tests validate them)."""
+
 import math
 from dataclasses import dataclass
 
@@ -47,34 +49,49 @@ def _require_nodes(view: SnapshotView) -> None:
         )
 
 
-def _check_sensor(view: SnapshotView, sensor: list[float], what: str) -> np.ndarray:
+def _check_dim(view: SnapshotView, sensor: list[float], what: str) -> None:
     if len(sensor) != view.sensor_dim:
         raise _unprocessable(
             "dimension_mismatch",
             f"{what} has {len(sensor)} values, the map's sensors have {view.sensor_dim}",
         )
+
+
+def _check_sensor(view: SnapshotView, sensor: list[float], what: str) -> np.ndarray:
+    _check_dim(view, sensor, what)
     return np.asarray(sensor, dtype=np.float64)
 
 
-def nearest(view: SnapshotView, sensor: list[float], what: str = "sensor") -> int:
-    """The node whose prototype is nearest to a reading."""
-    _require_nodes(view)
-    _, idx = view.tree.query(_check_sensor(view, sensor, what), k=1)
-    return int(idx)
+def resolve(view: SnapshotView, places: list[tuple[Place | list[float], str]]) -> list[int]:
+    """Node ids of places, each a ``Place`` or a bare reading, named ``what`` in errors.
 
-
-def resolve(view: SnapshotView, place: Place, what: str) -> int:
-    """A node id for a place given as a reading or as a node id."""
+    The readings are localised by one KD-tree query: a query's fixed cost is larger than the
+    search in a map of thousands of nodes, so a plan's start and goal share one."""
     _require_nodes(view)
-    if place.node is None:
-        return nearest(view, place.sensor, f"{what}.sensor")
-    if place.node >= view.n_nodes:
-        raise _unprocessable(
-            "unknown_node",
-            f"{what} node {place.node} is not in the map (0..{view.n_nodes - 1})",
-            node=place.node,
-        )
-    return place.node
+    ids: list[int] = []
+    readings: list[list[float]] = []
+    slots: list[int] = []
+    for place, what in places:
+        if isinstance(place, Place) and place.node is not None:
+            if place.node >= view.n_nodes:
+                raise _unprocessable(
+                    "unknown_node",
+                    f"{what} node {place.node} is not in the map (0..{view.n_nodes - 1})",
+                    node=place.node,
+                )
+            ids.append(place.node)
+            continue
+        if isinstance(place, Place):
+            place, what = place.sensor, f"{what}.sensor"
+        _check_dim(view, place, what)
+        slots.append(len(ids))
+        ids.append(-1)
+        readings.append(place)
+    if readings:
+        _, found = view.tree.query(np.array(readings, dtype=np.float64), k=1)
+        for slot, node in zip(slots, found.tolist(), strict=True):
+            ids[slot] = node
+    return ids
 
 
 def to_constraints(view: SnapshotView, body: ConstraintsIn) -> Constraints:
@@ -104,7 +121,7 @@ def to_constraints(view: SnapshotView, body: ConstraintsIn) -> Constraints:
 def _activation_key(goal: int, constraints: Constraints, gamma: float) -> tuple:
     return (
         goal,
-        json.dumps(sorted(constraints.direction_penalties.items())),
+        tuple(sorted(constraints.direction_penalties.items())),
         tuple(sorted(constraints.avoid_nodes)),
         constraints.effort,
         gamma,
@@ -131,11 +148,8 @@ class Query:
 def prepare(view: SnapshotView, body: PlanRequest | ActRequest) -> Query:
     """Resolve a request's start (the plan's start or the act's active node), goal and
     constraints on the view, checking every id and dimension."""
-    if isinstance(body, PlanRequest):
-        start = resolve(view, body.start, "start")
-    else:
-        start = nearest(view, body.sensor)
-    goal = resolve(view, body.goal, "goal")
+    here = (body.start, "start") if isinstance(body, PlanRequest) else (body.sensor, "sensor")
+    start, goal = resolve(view, [here, (body.goal, "goal")])
     constraints = to_constraints(view, body.constraints)
     return Query(
         view, body, start, goal, constraints, _activation_key(goal, constraints, body.gamma)
@@ -161,11 +175,11 @@ def locate(view: SnapshotView, body: LocateRequest, max_k: int) -> LocateResult:
     dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
     nodes = view.graph.nodes
     matches = [
-        NodeMatch(node=int(i), distance=float(d), prototype=nodes[i].tolist())
+        NodeMatch.model_construct(node=int(i), distance=float(d), prototype=nodes[i].tolist())
         for d, i in zip(dist, idx, strict=True)
         if i < view.n_nodes
     ]
-    return LocateResult(version=view.version, matches=matches)
+    return LocateResult.model_construct(version=view.version, matches=matches)
 
 
 def _unreachable(exc: NoPath) -> ProblemError:
@@ -179,7 +193,7 @@ def plan_route(q: Query) -> PlanPublic:
         p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
     except NoPath as exc:
         raise _unreachable(exc) from exc
-    return PlanPublic(
+    return PlanPublic.model_construct(
         version=view.version,
         start_node=start,
         goal_node=goal,
@@ -203,7 +217,7 @@ def act(q: Query) -> ActPublic:
         raise _unreachable(no_path(view.graph, node, goal, constraints))
     else:
         motor = control_motor(view.graph, a, node, mode=q.body.mode)
-    return ActPublic(
+    return ActPublic.model_construct(
         version=view.version,
         node=node,
         goal_node=goal,

@@ -10,7 +10,7 @@ from service import store
 from service.config import Settings
 from service.learner import LearnerCache
 from service.models import Map
-from service.snapshots import SnapshotCache, SnapshotView
+from service.snapshots import SnapshotCache
 
 # Dependencies that do no I/O are async, so FastAPI calls them without a thread hop.
 
@@ -48,10 +48,4 @@ def get_map_row(session: SessionDep, map_id: MapId) -> Map:
     return store.get_map(session, map_id)
 
 
-async def get_view(snapshots: SnapshotsDep, map_id: MapId) -> SnapshotView:
-    """The immutable view of the map's newest committed version, or 404."""
-    return await snapshots.get(map_id)
-
-
 MapDep = Annotated[Map, Depends(get_map_row)]
-ViewDep = Annotated[SnapshotView, Depends(get_view)]

@@ -1,11 +1,14 @@
 """POST locate, plan and act: the library's answers, on the current version, with clear errors."""
 
+import json
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from svc_helpers import as_observations, assert_problem, new_map, walk
 
 import service.planning
+from service.schemas import ActPublic, LocateResult, PlanPublic
 from tgng.controller import control_motor
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
@@ -185,6 +188,55 @@ def test_plan_rejects_bad_requests(client: TestClient, body: dict, status: int, 
     map_id = new_map(client)
     client.post(f"/v1/maps/{map_id}/observations", json={"observations": as_observations(walk(50))})
     assert_problem(client.post(f"/v1/maps/{map_id}/plan", json=body), status, code)
+
+
+def test_answers_validate_against_their_response_schemas(
+    client: TestClient, teleport: dict, teleport_map: int
+) -> None:
+    # The read path serialises its answers itself, so FastAPI no longer checks them: this does.
+    graph = teleport["graph"]
+    start, goal = _far_apart(graph)
+    sensor = graph.nodes[start].tolist()
+    for path, body, schema in [
+        ("plan", {"start": {"sensor": sensor}, "goal": {"node": goal}}, PlanPublic),
+        ("act", {"sensor": sensor, "goal": {"node": goal}}, ActPublic),
+        ("locate", {"sensor": sensor, "k": 3}, LocateResult),
+    ]:
+        r = client.post(f"/v1/maps/{teleport_map}/{path}", json=body)
+        assert r.status_code == 200, r.text
+        assert r.headers["content-type"] == "application/json"
+        answer = schema.model_validate_json(r.content, strict=True)
+        assert answer.model_dump(mode="json") == r.json()
+
+
+VALID = {
+    "plan": {"start": {"node": 0}, "goal": {"node": 0}},
+    "act": {"sensor": [1.0, 1.0], "goal": {"node": 0}},
+    "locate": {"sensor": [1.0, 1.0]},
+}
+
+
+@pytest.mark.parametrize("path", sorted(VALID))
+def test_read_path_body_errors(client: TestClient, teleport_map: int, path: str) -> None:
+    url = f"/v1/maps/{teleport_map}/{path}"
+    valid = json.dumps(VALID[path]).encode()
+    as_json = {"content-type": "application/json"}
+    assert client.post(url, content=valid, headers=as_json).status_code == 200
+    # Any +json media type is JSON too, as for FastAPI's own body parameters.
+    as_plus_json = {"content-type": "application/vnd.tgng+json; charset=utf-8"}
+    assert client.post(url, content=valid, headers=as_plus_json).status_code == 200
+    as_text = {"content-type": "text/plain"}
+    assert_problem(client.post(url, content=valid, headers=as_text), 415, "unsupported_media_type")
+    assert_problem(client.post(url, content=valid), 415, "unsupported_media_type")
+    bad = client.post(url, content=b'{"sensor": [', headers=as_json)
+    assert_problem(bad, 400, "malformed_json")
+    assert_problem(client.post(url, content=b"", headers=as_json), 400, "malformed_json")
+    r = client.post(url, content=b'{"sensor": "here"}', headers=as_json)
+    assert_problem(r, 422, "invalid_request")
+    assert r.json()["errors"][0]["loc"][0] == "body"
+    # The map is looked up before the body is read: an unknown map is 404 whatever the body.
+    unknown = client.post(f"/v1/maps/999999/{path}", content=b"[", headers=as_json)
+    assert_problem(unknown, 404, "map_not_found")
 
 
 def test_empty_map(client: TestClient) -> None:

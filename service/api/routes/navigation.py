@@ -1,13 +1,19 @@
-"""Reading the map: locate a reading, plan a path, take one control step."""
+"""Reading the map: locate a reading, plan a path, take one control step.
+
+This is the hot path (an agent asks at every step), so its routes read and answer bytes with
+:mod:`service.api.bodies` and fetch the map's view directly rather than through a dependency:
+FastAPI's generic handling of bodies and dependencies cost more than a cached plan itself.
+"""
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
 from service import planning
-from service.api.deps import SettingsDep, ViewDep
+from service.api.bodies import openapi_body, read_model, respond
+from service.api.deps import MapId
 from service.schemas import (
     ActPublic,
     ActRequest,
@@ -18,14 +24,26 @@ from service.schemas import (
 )
 from service.snapshots import SnapshotView
 
+Body = TypeVar("Body", LocateRequest, PlanRequest, ActRequest)
+
 router = APIRouter(prefix="/v1/maps", tags=["navigation"])
 
 _ERRORS = {
     status.HTTP_409_CONFLICT: {"description": "The map has no nodes yet"},
+    status.HTTP_415_UNSUPPORTED_MEDIA_TYPE: {"description": "The body is not application/json"},
     status.HTTP_422_UNPROCESSABLE_CONTENT: {
         "description": "Invalid request, unknown node, or (code 'unreachable') no path"
     },
 }
+
+# The bodies are parsed by service.api.bodies; these keep their schemas in the spec.
+OPENAPI_MODELS = (LocateRequest, PlanRequest, ActRequest)
+
+
+async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[SnapshotView, Body]:
+    """The view of the map's newest committed version (or 404), then the body as ``model``."""
+    view = await request.app.state.snapshots.get(map_id)
+    return view, await read_model(request, model)
 
 
 # Answers whose goal activation is cached take microseconds and run on the event loop; the
@@ -39,19 +57,37 @@ async def _answer(fn: Callable[[planning.Query], Any], view: SnapshotView, body:
     return await run_in_threadpool(fn, query)
 
 
-@router.post("/{map_id}/locate", response_model=LocateResult, responses=_ERRORS)
-async def locate(body: LocateRequest, view: ViewDep, settings: SettingsDep) -> LocateResult:
+@router.post(
+    "/{map_id}/locate",
+    response_model=LocateResult,
+    responses=_ERRORS,
+    openapi_extra=openapi_body(LocateRequest),
+)
+async def locate(map_id: MapId, request: Request) -> Response:
     """The k nearest nodes to a sensor reading (KD-tree over the current version)."""
-    return planning.locate(view, body, settings.max_k)
+    view, body = await _read(request, map_id, LocateRequest)
+    return respond(planning.locate(view, body, request.app.state.settings.max_k))
 
 
-@router.post("/{map_id}/plan", response_model=PlanPublic, responses=_ERRORS)
-async def plan(body: PlanRequest, view: ViewDep) -> PlanPublic:
+@router.post(
+    "/{map_id}/plan",
+    response_model=PlanPublic,
+    responses=_ERRORS,
+    openapi_extra=openapi_body(PlanRequest),
+)
+async def plan(map_id: MapId, request: Request) -> Response:
     """A path from start to goal under the constraints, with its motor vectors."""
-    return await _answer(planning.plan_route, view, body)
+    view, body = await _read(request, map_id, PlanRequest)
+    return respond(await _answer(planning.plan_route, view, body))
 
 
-@router.post("/{map_id}/act", response_model=ActPublic, responses=_ERRORS)
-async def act(body: ActRequest, view: ViewDep) -> ActPublic:
+@router.post(
+    "/{map_id}/act",
+    response_model=ActPublic,
+    responses=_ERRORS,
+    openapi_extra=openapi_body(ActRequest),
+)
+async def act(map_id: MapId, request: Request) -> Response:
     """The motor vector to execute next from where the sensor says the agent is."""
-    return await _answer(planning.act, view, body)
+    view, body = await _read(request, map_id, ActRequest)
+    return respond(await _answer(planning.act, view, body))
