@@ -10,10 +10,11 @@ from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
 from service import export, store
+from service.api.bodies import require_json
 from service.api.deps import MapId, SessionDep, SettingsDep
 from service.api.routes.maps import to_public
 from service.errors import ProblemError
-from service.ingest import JSON_TYPES, load_json
+from service.ingest import load_json
 from service.learner import model_from_state
 from service.params import TGNGParams
 from service.schemas import MapPublic
@@ -85,13 +86,7 @@ def read_snapshot(
 )
 async def import_map(request: Request, session: SessionDep, settings: SettingsDep) -> JSONResponse:
     """Create a map from a JSON snapshot; learning on it continues exactly as on the original."""
-    media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
-    if media not in JSON_TYPES:
-        raise ProblemError(
-            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            "send the snapshot as application/json",
-        )
+    require_json(request, "the snapshot")
     body = await request.body()
 
     def create() -> MapPublic:
