@@ -63,10 +63,7 @@ def _check_sensor(view: SnapshotView, sensor: list[float], what: str) -> np.ndar
 
 
 def resolve(view: SnapshotView, places: list[tuple[Place | list[float], str]]) -> list[int]:
-    """Node ids of places, each a ``Place`` or a bare reading, named ``what`` in errors.
-
-    The readings are localised by one KD-tree query: a query's fixed cost is larger than the
-    search in a map of thousands of nodes, so a plan's start and goal share one."""
+    """Node ids of places, each a ``Place`` or a bare reading, named ``what`` in errors."""
     _require_nodes(view)
     ids: list[int] = []
     readings: list[list[float]] = []
@@ -87,10 +84,9 @@ def resolve(view: SnapshotView, places: list[tuple[Place | list[float], str]]) -
         slots.append(len(ids))
         ids.append(-1)
         readings.append(place)
-    if readings:
-        _, found = view.tree.query(np.array(readings, dtype=np.float64), k=1)
-        for slot, node in zip(slots, found.tolist(), strict=True):
-            ids[slot] = node
+    # All readings in one call: a KD-tree query's fixed cost is paid once.
+    for slot, node in zip(slots, view.nearest(readings) if readings else (), strict=True):
+        ids[slot] = node
     return ids
 
 

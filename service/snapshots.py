@@ -22,6 +22,11 @@ from starlette.concurrency import run_in_threadpool
 from service import store
 from tgng.graph import SensorimotorGraph
 
+# Localising one reading, a compiled scan of every node beats a KD-tree query (whose fixed cost
+# per call is ~12 us) up to some thousands of nodes: `python benchmarks/localize.py` prints the
+# crossover, 8000 nodes for 2- and 8-dimensional readings on the machine this was set on.
+SCAN_MAX_NODES = 4096
+
 
 @dataclass(frozen=True, eq=False)
 class SnapshotView:
@@ -42,6 +47,18 @@ class SnapshotView:
     def n_nodes(self) -> int:
         """How many nodes the map has."""
         return int(self.graph.nodes.shape[0])
+
+    def nearest(self, readings: list[list[float]]) -> list[int]:
+        """The node nearest to each reading (of the map's sensor dimension; the map has nodes).
+
+        Up to :data:`SCAN_MAX_NODES` nodes by the library's own scan (the learner's and the
+        controller's winner rule, lowest index on a tie), beyond by the KD-tree (on an exact
+        tie, any of the nearest).
+        """
+        if self.n_nodes <= SCAN_MAX_NODES:
+            return [self.graph.nearest(x) for x in readings]
+        _, found = self.tree.query(np.array(readings, dtype=np.float64), k=1)
+        return found.tolist()
 
     def has(self, key: Hashable) -> bool:
         """Whether ``key`` is in the cache."""

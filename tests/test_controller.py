@@ -60,3 +60,12 @@ def test_controller_reaches_a_goal_across_the_teleporter_maze(mode):
 
 def ctl_node(g, env, position):
     return int(np.argmin(np.linalg.norm(g.nodes - env.observe(position), axis=1)))
+
+
+def test_nearest_is_the_learners_winner_rule():
+    g = SensorimotorGraph.from_edges(np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 3.0]]),
+                                     np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    assert g.nearest([1.9, 0.4]) == 1 and g.nearest([1.0, 2.0]) == 2
+    assert g.nearest([1.0, 0.0]) == 0  # equidistant from 0 and 1: the lower index
+    with pytest.raises(ValueError, match="shape"):
+        g.nearest([1.0, 0.0, 0.0])

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from tgng._tgng_kernel import nearest
 from tgng.graph import SensorimotorGraph
 from tgng.planner import GAMMA, Constraints, goal_activation
 
@@ -128,8 +127,7 @@ class Controller:
 
     def active_node(self, sensor) -> int:
         """The node nearest to ``sensor``."""
-        x = np.asarray(sensor, dtype=np.float64)
-        return int(nearest(self.graph.nodes, self.graph.n_nodes, x)[0])
+        return self.graph.nearest(sensor)
 
     def act(self, sensor) -> tuple[int, np.ndarray]:
         """``(active node, motor vector)`` for the current reading."""

@@ -9,6 +9,8 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from tgng._tgng_kernel import nearest as _nearest
+
 __all__ = ["SensorimotorGraph"]
 
 
@@ -91,6 +93,24 @@ class SensorimotorGraph:
     def n_nodes(self) -> int:
         """Number of nodes."""
         return len(self.nodes)
+
+    def nearest(self, x) -> int:
+        """The node whose prototype is nearest to reading ``x`` (Euclidean).
+
+        The same winner rule as the learner's (a compiled scan of every node; the
+        lowest index on an exact tie), so the controller and the service localise a
+        reading exactly as learning did.
+
+        Raises
+        ------
+        ValueError
+            If the graph has no nodes or ``x`` has the wrong length.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.nodes.shape[1],) or not self.n_nodes:
+            raise ValueError(f"need a reading of shape ({self.nodes.shape[1]},) and a node, "
+                             f"got shape {x.shape} and {self.n_nodes} nodes")
+        return int(_nearest(self.nodes, self.n_nodes, x)[0])
 
     @cached_property
     def sources(self) -> np.ndarray:

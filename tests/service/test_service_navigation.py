@@ -8,6 +8,7 @@ from fastapi.testclient import TestClient
 from svc_helpers import as_observations, assert_problem, new_map, walk
 
 import service.planning
+import service.snapshots
 from service.schemas import ActPublic, LocateResult, PlanPublic
 from tgng.controller import control_motor
 from tgng.graph import SensorimotorGraph
@@ -85,6 +86,32 @@ def test_plan_from_sensor_readings(client: TestClient, teleport: dict, teleport_
     )
     assert r.status_code == 200, r.text
     assert r.json()["nodes"] == plan(graph, start, goal).nodes
+
+
+@pytest.mark.parametrize("scan_max_nodes", [0, 10**6], ids=["kd-tree", "scan"])
+def test_readings_localise_the_same_either_way(
+    client: TestClient,
+    teleport: dict,
+    teleport_map: int,
+    monkeypatch: pytest.MonkeyPatch,
+    scan_max_nodes: int,
+) -> None:
+    # Small maps are localised by the library's scan, large ones by the KD-tree: both must
+    # name the node the library's winner rule names.
+    monkeypatch.setattr(service.snapshots, "SCAN_MAX_NODES", scan_max_nodes)
+    graph = teleport["graph"]
+    readings = np.random.default_rng(5).uniform(0.0, 21.0, (50, 2))
+    localised = 0
+    for x in readings:
+        body = {"sensor": x.tolist(), "goal": {"node": 0}}
+        r = client.post(f"/v1/maps/{teleport_map}/act", json=body)
+        assert r.status_code in (200, 422), r.text
+        if r.status_code == 422:
+            assert r.json()["code"] == "unreachable"
+            continue
+        assert r.json()["node"] == graph.nearest(x)
+        localised += 1
+    assert localised >= 25
 
 
 def test_plan_unreachable_reasons(client: TestClient) -> None:
