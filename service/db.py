@@ -95,11 +95,17 @@ def alembic_config() -> Config:
 
 @contextmanager
 def _migration_connection(engine: Engine) -> Iterator[Any]:
-    """A connection in a transaction, holding the migration lock on PostgreSQL."""
-    with engine.begin() as conn:
-        if engine.dialect.name == "postgresql":
-            conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _MIGRATION_LOCK_ID})
-        yield conn
+    """A connection in a transaction that holds the migration lock, so that workers starting
+    together migrate one after the other (the later ones then find the schema at head): an
+    advisory lock on PostgreSQL; on SQLite the write lock, taken at BEGIN IMMEDIATE (a deferred
+    transaction that began before another's commit could only fail with "database is
+    locked")."""
+    with engine.connect() as conn:
+        conn = conn.execution_options(sqlite_immediate=True)
+        with conn.begin():
+            if engine.dialect.name == "postgresql":
+                conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _MIGRATION_LOCK_ID})
+            yield conn
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:

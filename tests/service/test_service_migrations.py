@@ -1,5 +1,7 @@
 """The schema comes from the migrations only, matches the models, and migrates down and up."""
 
+import threading
+
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import inspect
@@ -65,3 +67,31 @@ def test_app_refuses_old_schema_without_auto_migrate(empty_database_url: str) ->
         engine.dispose()
     with TestClient(create_app(settings)) as client:
         assert client.get("/health").status_code == 200
+
+
+def test_workers_starting_together_migrate_once(empty_database_url: str) -> None:
+    # `tgng serve --workers N` starts N processes that each run `upgrade head` on start: on a
+    # fresh database one must migrate and the others wait for it, then find nothing to do.
+    engines = [db.make_engine(Settings(database_url=empty_database_url)) for _ in range(4)]
+    start = threading.Barrier(len(engines))
+    errors: list[BaseException] = []
+
+    def migrate(engine) -> None:
+        start.wait()
+        try:
+            db.upgrade(engine)
+        except BaseException as exc:  # collected and re-raised below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=migrate, args=(e,)) for e in engines]
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+        assert not errors, errors
+        assert _tables(engines[0]) == TABLES
+        assert db.current_revision(engines[0]) == db.head_revision()
+    finally:
+        for e in engines:
+            e.dispose()
