@@ -1,6 +1,6 @@
 """Benchmark of the map service over HTTP; starts its own server on 127.0.0.1.
 
-    python benchmarks/service.py [--steps 1000000] [--duration 8] [--concurrency 16]
+    python benchmarks/service.py [--steps 1000000] [--duration 8] [--concurrency 16] [--workers N]
 
 Prints ``name: value`` lines:
 
@@ -15,7 +15,12 @@ Prints ``name: value`` lines:
   after the first request per goal, as for an agent driving to a goal); ``plan_cold_*`` plans
   to random goal nodes with a random gamma, so every request computes its activation afresh.
 
-The load generator is bounded in requests and time and only connects to 127.0.0.1.
+* ``*_server_cpu_us``, ``*_client_cpu_us``: CPU time per request of the server's processes and
+  of this load generator, which share the machine's cores.
+
+The server runs ``--workers`` uvicorn processes, by default one per core this process may use
+(as ``tgng serve --workers`` would be deployed); ``--workers 1`` measures one process. The load
+generator is bounded in requests and time and only connects to 127.0.0.1.
 """
 
 import argparse
@@ -63,6 +68,13 @@ def request(port: int, method: str, path: str, body: bytes | None = None) -> tup
             return r.status, r.read()
     except urllib.error.HTTPError as e:
         return e.code, e.read()
+
+
+def usable_cores() -> int:
+    """How many cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def start_server(port: int, database_url: str, workers: int) -> subprocess.Popen:
@@ -256,7 +268,12 @@ def main() -> int:
     ap.add_argument("--concurrency", type=int, default=16)
     ap.add_argument("--duration", type=float, default=8.0, help="seconds per load phase")
     ap.add_argument("--max-requests", type=int, default=200_000, help="cap per load phase")
-    ap.add_argument("--workers", type=int, default=1, help="server worker processes")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=usable_cores(),
+        help="server worker processes (default: one per usable core)",
+    )
     ap.add_argument("--database-url", default=None, help="default: a temporary SQLite file")
     args = ap.parse_args()
 
