@@ -13,7 +13,8 @@ Prints ``name: value`` lines:
   (so building it does not take minutes of HTTP ingest). Plans go from random free positions to
   the maze's nine test locations (so the service's per-version goal-activation cache is warm
   after the first request per goal, as for an agent driving to a goal); ``plan_cold_*`` plans
-  to random goal nodes with a random gamma, so every request computes its activation afresh.
+  between random nodes with a gamma of their own, so every request computes its activation
+  afresh.
 
 * ``*_server_cpu_us``, ``*_client_cpu_us``: CPU time per request of the server's processes and
   of this load generator, which share the machine's cores.
@@ -38,6 +39,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+import networkx as nx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -344,18 +346,22 @@ def main() -> int:
             )
             for i, s in enumerate(starts)
         ]
+        # Cold plans: a gamma of their own each (so no two share a cached activation, in any
+        # worker), between nodes of the map's largest strongly connected component (so every
+        # one has a path).
+        core = sorted(max(nx.strongly_connected_components(model.graph().to_networkx()), key=len))
         cold_bodies = [
             (
                 f"/v1/maps/{pid}/plan",
                 json.dumps(
                     {
-                        "start": {"node": int(rng.integers(plan_map["nodes"]))},
-                        "goal": {"node": int(rng.integers(plan_map["nodes"]))},
-                        "gamma": float(rng.uniform(0.8, 0.95)),
+                        "start": {"node": int(rng.choice(core))},
+                        "goal": {"node": int(rng.choice(core))},
+                        "gamma": float(g),
                     }
                 ).encode(),
             )
-            for _ in range(2000)
+            for g in np.unique(rng.uniform(0.8, 0.95, args.max_requests))
         ]
         act_bodies = [
             (
@@ -378,8 +384,7 @@ def main() -> int:
         health = phase("health", [("/health", None)])
         plan = phase("plan", plan_bodies)
         act = phase("act", act_bodies)
-        cold_ok = [b for b in cold_bodies[:300] if request(port, "POST", b[0], b[1])[0] == 200]
-        cold = phase("plan_cold", cold_ok)
+        cold = phase("plan_cold", cold_bodies)
         health2 = phase("health", [("/health", None)])
         health_rps = statistics.median([health["rps"], health2["rps"]])
         for name, r in (("plan", plan), ("act", act), ("plan_cold", cold)):
