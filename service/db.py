@@ -1,5 +1,7 @@
 """Database engine, sessions and schema migrations (Alembic, from the repository's migrations/)."""
 
+import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,7 +37,7 @@ def make_engine(settings: Settings, *, pool_size: int | None = None) -> Engine:
             pool_size=pool_size,
             max_overflow=pool_size,
         )
-        _configure_sqlite(engine)
+        _configure_sqlite(engine, settings.sqlite_busy_timeout_s)
         return engine
     return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=True)
 
@@ -55,14 +57,30 @@ def make_reader(engine: Engine, settings: Settings) -> Engine:
     )
 
 
-def _configure_sqlite(engine: Engine) -> None:
-    """Let SQLAlchemy, not pysqlite, emit BEGIN, so writers can take the lock up front."""
+def _use_wal(cursor: Any, timeout_s: float) -> None:
+    """Switch the database to WAL mode. On a new file, connections of several workers opening at
+    once race to switch it, and the losers get "database is locked" at once (SQLite's busy
+    handler does not wait on this); they retry until the winner is done, when it is a no-op."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.01)
+
+
+def _configure_sqlite(engine: Engine, busy_timeout_s: float) -> None:
+    """WAL mode, and let SQLAlchemy, not pysqlite, emit BEGIN, so writers can take the lock up
+    front."""
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
-        cursor.execute("PRAGMA journal_mode=WAL")
+        _use_wal(cursor, busy_timeout_s)
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.close()

@@ -69,29 +69,53 @@ def test_app_refuses_old_schema_without_auto_migrate(empty_database_url: str) ->
         assert client.get("/health").status_code == 200
 
 
-def test_workers_starting_together_migrate_once(empty_database_url: str) -> None:
-    # `tgng serve --workers N` starts N processes that each run `upgrade head` on start: on a
-    # fresh database one must migrate and the others wait for it, then find nothing to do.
-    engines = [db.make_engine(Settings(database_url=empty_database_url)) for _ in range(4)]
-    start = threading.Barrier(len(engines))
+def _all_at_once(fn, args: list) -> list[BaseException]:
+    """Run ``fn(arg)`` for each arg in threads released together; the exceptions they raised."""
+    start = threading.Barrier(len(args))
     errors: list[BaseException] = []
 
-    def migrate(engine) -> None:
+    def run(arg) -> None:
         start.wait()
         try:
-            db.upgrade(engine)
-        except BaseException as exc:  # collected and re-raised below
+            fn(arg)
+        except BaseException as exc:  # collected and returned
             errors.append(exc)
 
-    threads = [threading.Thread(target=migrate, args=(e,)) for e in engines]
+    threads = [threading.Thread(target=run, args=(arg,)) for arg in args]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    return errors
+
+
+def test_workers_starting_together_migrate_once(empty_database_url: str) -> None:
+    # `tgng serve --workers N` migrates before it starts the workers, but uvicorn started with
+    # several workers runs `upgrade head` in each at once: on a fresh database one must migrate
+    # and the others wait for it, then find nothing to do.
+    engines = [db.make_engine(Settings(database_url=empty_database_url)) for _ in range(4)]
     try:
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=120)
+        errors = _all_at_once(db.upgrade, engines)
         assert not errors, errors
         assert _tables(engines[0]) == TABLES
         assert db.current_revision(engines[0]) == db.head_revision()
     finally:
         for e in engines:
             e.dispose()
+
+
+def _connect_in_wal_mode(engine) -> None:
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+
+
+def test_connections_opening_together_on_a_new_sqlite_file(tmp_path) -> None:
+    # The first connections to a new file race to switch it to WAL mode; the losers used to get
+    # "database is locked" (about one fresh file in fifteen with four at once).
+    for trial in range(100):
+        url = f"sqlite:///{tmp_path}/fresh-{trial}.sqlite"
+        engines = [db.make_engine(Settings(database_url=url)) for _ in range(4)]
+        errors = _all_at_once(_connect_in_wal_mode, engines)
+        for e in engines:
+            e.dispose()
+        assert not errors, (trial, errors)
