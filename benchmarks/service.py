@@ -123,6 +123,7 @@ class _Connection(asyncio.Protocol):
         self.buffer = b""
         self.latencies: list[float] = []
         self.statuses: list[int] = []
+        self.finished = False  # this side closed the connection: the phase is over
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport
@@ -130,6 +131,7 @@ class _Connection(asyncio.Protocol):
 
     def _send(self) -> None:
         if time.perf_counter() >= self.stop_at or self.budget[0] <= 0:
+            self.finished = True
             self.transport.close()
             return
         self.budget[0] -= 1
@@ -158,6 +160,8 @@ class _Connection(asyncio.Protocol):
         self._send()
 
     def connection_lost(self, exc: Exception | None) -> None:
+        if exc is None and not self.finished:
+            exc = ConnectionError("the server closed the connection during the phase")
         if not self.done.done():
             self.done.set_result(exc)
 
