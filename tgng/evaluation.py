@@ -140,7 +140,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
     readings = np.empty((len(locations), graph.nodes.shape[1]))
     for i, loc in enumerate(locations):
         _kernels.sense(maze.grid, loc, code, distance_scale, readings[i])
-    loc_nodes = [int(nearest(graph.nodes, graph.n_nodes, r)[0]) for r in readings]
+    loc_nodes = [graph.nearest(r) for r in readings]
     optimal = [maze.optimal_distances(loc) for loc in locations]
     success, ratios, walked, planned = 0, [], [], []
     plus_x = l1 = 0.0
