@@ -80,10 +80,10 @@ def _vector(value: Any, dim: int, what: str, line: int, index: int) -> list[floa
 
 
 def parse_stream(
-    body: bytes, content_type: str, *, sensor_dim: int, motor_dim: int, max_observations: int
+    body: bytes, media: str, *, sensor_dim: int, motor_dim: int, max_observations: int
 ) -> ParsedStream:
-    """Validate a whole request body before anything is learned."""
-    media = content_type.split(";", 1)[0].strip().lower()
+    """Validate a whole request body of media type ``media`` (lowercased, without parameters)
+    before anything is learned."""
     expected_steps: Any = None
     if media in JSON_TYPES:
         doc = load_json(body, "the body")

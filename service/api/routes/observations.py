@@ -6,6 +6,7 @@ from fastapi import APIRouter, Query, Request, status
 from starlette.concurrency import run_in_threadpool
 
 from service import store
+from service.api.bodies import media_type
 from service.api.deps import MapId, SettingsDep
 from service.errors import ProblemError
 from service.ingest import parse_stream
@@ -72,7 +73,7 @@ async def ingest_observations(
     stream = await run_in_threadpool(
         parse_stream,
         body,
-        request.headers.get("content-type", ""),
+        media_type(request),
         sensor_dim=sensor_dim,
         motor_dim=motor_dim,
         max_observations=settings.max_observations,
