@@ -120,7 +120,7 @@ def run_seeds(options: dict, steps: int | Sequence[int], seeds: Sequence[int],
 
 
 def _run_one(options: dict, steps, seed: int) -> list[SeedResult]:
-    TGNG(**options["learner"])._validate_params()
+    TGNG(**options["learner"]).validate_params()
     return run_seed(steps=steps, seed=seed, **options)
 
 

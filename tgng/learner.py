@@ -165,7 +165,8 @@ class TGNG:
             setattr(self, key, value)
         return self
 
-    def _validate_params(self) -> None:
+    def validate_params(self) -> None:
+        """Check the constructor parameters; raise ValueError naming the first bad one."""
         if isinstance(self.theta, str):
             if self.theta != "auto":
                 raise ValueError(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
@@ -214,7 +215,7 @@ class TGNG:
         Learning N rows in one call or in any split into several calls gives the
         identical map.
         """
-        self._validate_params()
+        self.validate_params()
         X = np.ascontiguousarray(sensors, dtype=np.float64)
         M = np.ascontiguousarray(motors, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] < 1:
@@ -424,7 +425,7 @@ class TGNG:
         if state.get("version", _STATE_VERSION) != _STATE_VERSION:
             raise ValueError(f"unsupported TGNG state version {state.get('version')!r}")
         model = cls(**state["params"])
-        model._validate_params()
+        model.validate_params()
         nodes = np.asarray(state["nodes"], dtype=np.float64)
         motors = np.asarray(state["motors"], dtype=np.float64)
         edges = np.asarray(state["edges"], dtype=np.int64).reshape(-1, 2)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from tgng.exceptions import NodeNotFound, NoPath
 from tgng.graph import SensorimotorGraph
 
 __all__ = [
@@ -52,26 +53,6 @@ GAMMA = 0.9
 
 _AXIS_NAMES = {"x": 0, "y": 1}
 _DIRECTION = re.compile(r"^([+-])(x|y|\d+)$")
-
-
-class NoPath(Exception):
-    """The goal cannot be reached from the start.
-
-    Attributes
-    ----------
-    reason : {"map", "constraints"}
-        ``"map"`` if the learned map itself has no path, ``"constraints"`` if a
-        path exists but the constraints (penalties of 1, avoided nodes, effort)
-        cut every one.
-    """
-
-    def __init__(self, message: str, reason: str) -> None:
-        super().__init__(message)
-        self.reason = reason
-
-
-class NodeNotFound(ValueError):
-    """A node id that is not in the graph."""
 
 
 def parse_direction(key: str, motor_dim: int) -> tuple[int, int]:
