@@ -6,7 +6,7 @@ A KD-tree query has a fixed cost per call (argument checks and array set-up in P
 a scan of a small map does not: for each sensor dimension d and map size N (uniform random
 prototypes) it prints the median microseconds per single-reading query of both, then
 ``crossover_nodes_d{d}: N``, the smallest N of those tried at which the KD-tree is the faster
-(``none`` if it never is). ``service.snapshots.SCAN_MAX_NODES`` is set from it.
+(``none`` if it never is). ``service.domain.views.SCAN_MAX_NODES`` is set from it.
 """
 
 import argparse

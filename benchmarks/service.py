@@ -45,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from service.export import to_node_link  # noqa: E402
+from service.storage.export import to_node_link  # noqa: E402
 from tgng.learner import TGNG  # noqa: E402
 from tgng.world import Maze, explore  # noqa: E402
 

@@ -3,8 +3,8 @@
 from alembic import context
 
 from service.config import get_settings
-from service.db import make_engine
-from service.models import Base
+from service.storage.db import make_engine
+from service.storage.models import Base
 
 config = context.config
 target_metadata = Base.metadata
@@ -34,7 +34,7 @@ def run_migrations_offline() -> None:
 
 
 def run_migrations_online() -> None:
-    """Run against a connection handed over by service.db, or one opened from the settings."""
+    """Run against a connection handed over by service.storage.db, or one opened from settings."""
     connection = config.attributes.get("connection")
     if connection is not None:
         _configure_and_run(connection)

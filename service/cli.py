@@ -39,8 +39,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     """Migrate the database once, then start uvicorn on the app factory."""
     import uvicorn
 
-    from service import db
     from service.config import get_settings
+    from service.storage import db
 
     if args.database_url:
         os.environ["TGNG_DATABASE_URL"] = args.database_url  # read by every worker's settings

@@ -10,13 +10,13 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.routing import APIRoute
 
 import service
-from service import db
+from service.api.middleware import BodySizeLimit
 from service.api.routes import health, maps, navigation, observations, snapshots
 from service.config import Settings, get_settings
+from service.domain.learning import LearnerCache, warm_up
+from service.domain.views import ViewCache
 from service.errors import install_error_handlers
-from service.learner import LearnerCache, warm_up
-from service.middleware import BodySizeLimit
-from service.snapshots import SnapshotCache
+from service.storage import db
 
 DESCRIPTION = (
     "Persisted TGNG sensorimotor maps: learn from sensor streams, locate, plan and act. "
@@ -57,7 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.reader = reader
         app.state.sessionmaker = factory
-        app.state.snapshots = SnapshotCache(reader, factory, settings.plan_cache_size)
+        app.state.views = ViewCache(reader, factory, settings.plan_cache_size)
         app.state.learners = LearnerCache()
         warm_up()
         # Long-lived startup objects leave the collector's generations: an ingest allocates
@@ -66,7 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
-            app.state.snapshots.versions.close()
+            app.state.views.versions.close()
             reader.dispose()
             engine.dispose()
 

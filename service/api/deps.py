@@ -6,11 +6,11 @@ from typing import Annotated
 from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session
 
-from service import store
 from service.config import Settings
-from service.learner import LearnerCache
-from service.models import Map
-from service.snapshots import SnapshotCache
+from service.domain.learning import LearnerCache
+from service.domain.views import ViewCache
+from service.storage import store
+from service.storage.models import Map
 
 # Dependencies that do no I/O are async, so FastAPI calls them without a thread hop.
 
@@ -26,9 +26,9 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-async def get_snapshots(request: Request) -> SnapshotCache:
+async def get_views(request: Request) -> ViewCache:
     """The process's cache of map views."""
-    return request.app.state.snapshots
+    return request.app.state.views
 
 
 async def get_learners(request: Request) -> LearnerCache:
@@ -38,7 +38,7 @@ async def get_learners(request: Request) -> LearnerCache:
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
-SnapshotsDep = Annotated[SnapshotCache, Depends(get_snapshots)]
+ViewsDep = Annotated[ViewCache, Depends(get_views)]
 LearnersDep = Annotated[LearnerCache, Depends(get_learners)]
 MapId = Annotated[int, Path(ge=1, le=2**31 - 1, description="The map's id.")]
 

@@ -61,7 +61,7 @@ def assert_problem(response: httpx.Response, status: int, code: str) -> dict[str
 
 def library_snapshot(name: str, stream: dict[str, Any], *chunks: int, **params: Any) -> dict:
     """The JSON snapshot the service should hold after learning ``stream`` (in ``chunks``)."""
-    from service.export import to_node_link
+    from service.storage.export import to_node_link
     from tgng.learner import TGNG
 
     model = TGNG(**params)

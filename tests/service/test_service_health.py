@@ -5,7 +5,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import create_engine
 from svc_helpers import assert_problem, new_map
 
-from service import db
+from service.storage import db
 
 
 def test_health_ok(client: TestClient) -> None:

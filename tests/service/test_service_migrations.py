@@ -6,9 +6,9 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import inspect
 
-from service import db
 from service.config import Settings
 from service.main import create_app
+from service.storage import db
 
 TABLES = {"maps", "nodes", "edges"}
 

@@ -7,9 +7,9 @@ import pytest
 from fastapi.testclient import TestClient
 from svc_helpers import as_observations, assert_problem, new_map, walk
 
-import service.planning
-import service.snapshots
-from service.schemas import ActPublic, LocateResult, PlanPublic
+import service.domain.planning
+import service.domain.views
+from service.domain.schemas import ActPublic, LocateResult, PlanPublic
 from tgng.controller import control_motor
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
@@ -98,7 +98,7 @@ def test_readings_localise_the_same_either_way(
 ) -> None:
     # Small maps are localised by the library's scan, large ones by the KD-tree: both must
     # name the node the library's winner rule names.
-    monkeypatch.setattr(service.snapshots, "SCAN_MAX_NODES", scan_max_nodes)
+    monkeypatch.setattr(service.domain.views, "SCAN_MAX_NODES", scan_max_nodes)
     graph = teleport["graph"]
     readings = np.random.default_rng(5).uniform(0.0, 21.0, (50, 2))
     localised = 0
@@ -340,13 +340,13 @@ def test_act_reuses_the_plan_until_the_map_changes(
     client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = []
-    real = service.planning.goal_field
+    real = service.domain.planning.goal_field
 
     def counting(*args, **kwargs):
         calls.append(args[1])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(service.planning, "goal_field", counting)
+    monkeypatch.setattr(service.domain.planning, "goal_field", counting)
     stream = walk(120, seed=9)
     map_id = new_map(client)
     obs = as_observations(stream)

@@ -7,9 +7,9 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, create_engine
 from svc_helpers import as_observations, new_map, walk
 
-from service import db
 from service.config import Settings
-from service.store import VersionReader
+from service.storage import db
+from service.storage.store import VersionReader
 
 
 @pytest.fixture

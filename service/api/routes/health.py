@@ -6,10 +6,10 @@ from importlib import metadata
 from fastapi import APIRouter, Request, status
 
 import service
-from service import db, store
 from service.api.deps import SessionDep
+from service.domain.schemas import HealthPublic, StatusPublic
 from service.errors import ProblemError
-from service.schemas import HealthPublic, StatusPublic
+from service.storage import db, store
 
 router = APIRouter(tags=["health"])
 
@@ -18,7 +18,7 @@ router = APIRouter(tags=["health"])
 async def health(request: Request) -> HealthPublic:
     """Answer 200 when the database answers, else 503."""
     try:
-        await request.app.state.snapshots.io(store.ping, request.app.state.reader)
+        await request.app.state.views.io(store.ping, request.app.state.reader)
     except Exception as exc:  # any failure to reach the database (driver errors included)
         raise ProblemError(
             status.HTTP_503_SERVICE_UNAVAILABLE,

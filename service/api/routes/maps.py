@@ -4,12 +4,12 @@ from datetime import UTC, datetime
 
 from fastapi import APIRouter, Response, status
 
-from service import store
-from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, SnapshotsDep
+from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, ViewsDep
+from service.domain.params import check_params
+from service.domain.schemas import MapCreate, MapPublic, MapsPublic
 from service.errors import ProblemError
-from service.models import Map
-from service.params import check_params
-from service.schemas import MapCreate, MapPublic, MapsPublic
+from service.storage import store
+from service.storage.models import Map
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
@@ -73,11 +73,11 @@ def read_map(row: MapDep) -> MapPublic:
 
 @router.delete("/{map_id}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response)
 def delete_map(
-    map_id: MapId, session: SessionDep, snapshots: SnapshotsDep, learners: LearnersDep
+    map_id: MapId, session: SessionDep, views: ViewsDep, learners: LearnersDep
 ) -> Response:
     """Delete a map with its nodes and edges."""
     store.delete_map(session, map_id)
     session.commit()
-    snapshots.evict(map_id)
+    views.evict(map_id)
     learners.drop(map_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -11,10 +11,10 @@ from typing import Any, TypeVar
 from fastapi import APIRouter, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
-from service import planning
 from service.api.bodies import openapi_body, read_model, respond
 from service.api.deps import MapId
-from service.schemas import (
+from service.domain import planning
+from service.domain.schemas import (
     ActPublic,
     ActRequest,
     LocateRequest,
@@ -22,7 +22,7 @@ from service.schemas import (
     PlanPublic,
     PlanRequest,
 )
-from service.snapshots import SnapshotView
+from service.domain.views import MapView
 
 Body = TypeVar("Body", LocateRequest, PlanRequest, ActRequest)
 
@@ -40,9 +40,9 @@ _ERRORS = {
 OPENAPI_MODELS = (LocateRequest, PlanRequest, ActRequest)
 
 
-async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[SnapshotView, Body]:
+async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[MapView, Body]:
     """The view of the map's newest committed version (or 404), then the body as ``model``."""
-    view = await request.app.state.snapshots.get(map_id)
+    view = await request.app.state.views.get(map_id)
     return view, await read_model(request, model)
 
 
@@ -50,7 +50,7 @@ async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[Snaps
 # others (a Dijkstra over the map) run in the threadpool.
 
 
-async def _answer(fn: Callable[[planning.Query], Any], view: SnapshotView, body: Any) -> Any:
+async def _answer(fn: Callable[[planning.Query], Any], view: MapView, body: Any) -> Any:
     query = planning.prepare(view, body)
     if query.is_cached:
         return fn(query)

@@ -5,13 +5,13 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, status
 from starlette.concurrency import run_in_threadpool
 
-from service import store
 from service.api.bodies import media_type
 from service.api.deps import MapId, SettingsDep
+from service.domain.ingest import parse_stream
+from service.domain.learning import learn
+from service.domain.schemas import IngestResult, Observation, ObservationBatch
 from service.errors import ProblemError
-from service.ingest import parse_stream
-from service.learner import learn
-from service.schemas import IngestResult, Observation, ObservationBatch
+from service.storage import store
 
 router = APIRouter(prefix="/v1/maps", tags=["observations"])
 
@@ -90,7 +90,7 @@ async def ingest_observations(
         )
     expected = stream.expected_steps if stream.expected_steps is not None else expected_steps
     return await run_in_threadpool(
-        learn, factory, app.state.learners, app.state.snapshots, map_id, stream, expected
+        learn, factory, app.state.learners, app.state.views, map_id, stream, expected
     )
 
 

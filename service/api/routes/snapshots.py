@@ -9,15 +9,15 @@ from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import export, store
 from service.api.bodies import require_json
 from service.api.deps import MapId, SessionDep, SettingsDep
 from service.api.routes.maps import to_public
+from service.domain.ingest import load_json
+from service.domain.learning import model_from_state
+from service.domain.params import TGNGParams
+from service.domain.schemas import MapPublic
 from service.errors import ProblemError
-from service.ingest import load_json
-from service.learner import model_from_state
-from service.params import TGNGParams
-from service.schemas import MapPublic
+from service.storage import export, store
 
 router = APIRouter(prefix="/v1/maps", tags=["snapshots"])
 

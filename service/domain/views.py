@@ -1,10 +1,10 @@
 """Immutable in-memory views of map versions (CSR graph + KD-tree), shared by all readers.
 
-A reader asks the database for the map's committed version (:class:`service.store.VersionReader`:
-on SQLite a change counter, on PostgreSQL one primary-key lookup) and uses the cached view if it
-is of that version; otherwise it builds one from the rows of a single
-consistent read transaction. Views are never modified, only replaced, so a reader can never see a
-half-applied ingest, and reading never waits for a writer.
+A reader asks the database for the map's committed version
+(:class:`service.storage.store.VersionReader`: on SQLite a change counter, on PostgreSQL one
+primary-key lookup) and uses the cached view if it is of that version; otherwise it builds one
+from the rows of a single consistent read transaction. Views are never modified, only replaced,
+so a reader can never see a half-applied ingest, and reading never waits for a writer.
 """
 
 import threading
@@ -19,7 +19,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
-from service import store
+from service.storage import store
 from tgng.graph import SensorimotorGraph
 
 # Localising one reading, a compiled scan of every node beats a KD-tree query (whose fixed cost
@@ -29,7 +29,7 @@ SCAN_MAX_NODES = 4096
 
 
 @dataclass(frozen=True, eq=False)
-class SnapshotView:
+class MapView:
     """One map version, read-only: the planner's graph, a KD-tree over prototypes, and a small
     cache of goal activations computed on this version."""
 
@@ -86,15 +86,15 @@ def build_view(
     motor_dim: int,
     state: dict[str, Any],
     cache_size: int = 256,
-) -> SnapshotView:
+) -> MapView:
     """A view of one learner state."""
     graph = SensorimotorGraph.from_state(state)
     nodes = np.asarray(graph.nodes, dtype=np.float64)
     tree = cKDTree(nodes) if len(nodes) else None
-    return SnapshotView(map_id, version, sensor_dim, motor_dim, graph, tree, cache_size)
+    return MapView(map_id, version, sensor_dim, motor_dim, graph, tree, cache_size)
 
 
-class SnapshotCache:
+class ViewCache:
     """The newest view of each map this process has seen, replaced atomically."""
 
     def __init__(
@@ -106,11 +106,11 @@ class SnapshotCache:
         self.inline_io = reader.dialect.name == "sqlite"
         self._factory = factory
         self._cache_size = cache_size
-        self._views: dict[int, SnapshotView] = {}
+        self._views: dict[int, MapView] = {}
         self._lock = threading.Lock()
         self._build_locks: dict[int, threading.Lock] = {}
 
-    def _install(self, view: SnapshotView) -> SnapshotView:
+    def _install(self, view: MapView) -> MapView:
         """Keep ``view`` unless a newer one is already there; return the one kept."""
         with self._lock:
             held = self._views.get(view.map_id)
@@ -136,7 +136,7 @@ class SnapshotCache:
             return fn(*args)
         return await run_in_threadpool(fn, *args)
 
-    async def get(self, map_id: int) -> SnapshotView:
+    async def get(self, map_id: int) -> MapView:
         """The view of the map's newest committed version (404 if there is no such map)."""
         version = await self.io(self.versions.read, map_id)
         if version is None:
@@ -148,7 +148,7 @@ class SnapshotCache:
             return view
         return await run_in_threadpool(self._rebuild, map_id, version)
 
-    def _rebuild(self, map_id: int, version: int) -> SnapshotView:
+    def _rebuild(self, map_id: int, version: int) -> MapView:
         """Load and install a view of at least ``version``, one rebuild per map at a time."""
         with self._lock:
             build_lock = self._build_locks.setdefault(map_id, threading.Lock())
@@ -159,7 +159,7 @@ class SnapshotCache:
                 return view
             return self._install(self._load(map_id))
 
-    def _load(self, map_id: int) -> SnapshotView:
+    def _load(self, map_id: int) -> MapView:
         """Build a view from the rows of one consistent read."""
         row, state = store.read_map_state(self._factory, map_id)
         return build_view(

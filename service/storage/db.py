@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 
-MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 # Any fixed number: PostgreSQL advisory lock taken while migrating, so workers never race.
 _MIGRATION_LOCK_ID = 74_200_001
 

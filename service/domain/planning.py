@@ -10,8 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from fastapi import status
 
-from service.errors import ProblemError
-from service.schemas import (
+from service.domain.schemas import (
     ActPublic,
     ActRequest,
     ConstraintsIn,
@@ -22,7 +21,8 @@ from service.schemas import (
     PlanPublic,
     PlanRequest,
 )
-from service.snapshots import SnapshotView
+from service.domain.views import MapView
+from service.errors import ProblemError
 from tgng.controller import control_motor
 from tgng.planner import (
     Constraints,
@@ -39,7 +39,7 @@ def _unprocessable(code: str, detail: str, **extra: object) -> ProblemError:
     return ProblemError(status.HTTP_422_UNPROCESSABLE_CONTENT, code, detail, **extra)
 
 
-def _require_nodes(view: SnapshotView) -> None:
+def _require_nodes(view: MapView) -> None:
     if view.tree is None:
         raise ProblemError(
             status.HTTP_409_CONFLICT,
@@ -49,7 +49,7 @@ def _require_nodes(view: SnapshotView) -> None:
         )
 
 
-def _check_dim(view: SnapshotView, sensor: list[float], what: str) -> None:
+def _check_dim(view: MapView, sensor: list[float], what: str) -> None:
     if len(sensor) != view.sensor_dim:
         raise _unprocessable(
             "dimension_mismatch",
@@ -57,12 +57,12 @@ def _check_dim(view: SnapshotView, sensor: list[float], what: str) -> None:
         )
 
 
-def _check_sensor(view: SnapshotView, sensor: list[float], what: str) -> np.ndarray:
+def _check_sensor(view: MapView, sensor: list[float], what: str) -> np.ndarray:
     _check_dim(view, sensor, what)
     return np.asarray(sensor, dtype=np.float64)
 
 
-def resolve(view: SnapshotView, places: list[tuple[Place | list[float], str]]) -> list[int]:
+def resolve(view: MapView, places: list[tuple[Place | list[float], str]]) -> list[int]:
     """Node ids of places, each a ``Place`` or a bare reading, named ``what`` in errors."""
     _require_nodes(view)
     ids: list[int] = []
@@ -90,7 +90,7 @@ def resolve(view: SnapshotView, places: list[tuple[Place | list[float], str]]) -
     return ids
 
 
-def to_constraints(view: SnapshotView, body: ConstraintsIn) -> Constraints:
+def to_constraints(view: MapView, body: ConstraintsIn) -> Constraints:
     """The planner's constraints: regions become avoided nodes, every key and id is checked."""
     for key in body.direction_penalties:
         try:
@@ -128,7 +128,7 @@ def _activation_key(goal: int, constraints: Constraints, gamma: float) -> tuple:
 class Query:
     """A plan or act request resolved on one view: where from, where to, under what."""
 
-    view: SnapshotView
+    view: MapView
     body: PlanRequest | ActRequest
     start: int
     goal: int
@@ -141,7 +141,7 @@ class Query:
         return self.view.has(self.key)
 
 
-def prepare(view: SnapshotView, body: PlanRequest | ActRequest) -> Query:
+def prepare(view: MapView, body: PlanRequest | ActRequest) -> Query:
     """Resolve a request's start (the plan's start or the act's active node), goal and
     constraints on the view, checking every id and dimension."""
     here = (body.start, "start") if isinstance(body, PlanRequest) else (body.sensor, "sensor")
@@ -159,7 +159,7 @@ def field(q: Query) -> GoalField:
     )
 
 
-def locate(view: SnapshotView, body: LocateRequest, max_k: int) -> LocateResult:
+def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
     """The k nearest nodes to a reading (within ``radius`` if given), closest first."""
     _require_nodes(view)
     if body.k > max_k:

@@ -13,7 +13,7 @@ from sqlalchemy import Connection, Engine, delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.errors import ProblemError
-from service.models import Edge, Map, Node, utcnow
+from service.storage.models import Edge, Map, Node, utcnow
 
 F8 = np.dtype("<f8")
 # Every key of tgng.learner.TGNG.get_state(); each is persisted somewhere below.

@@ -7,12 +7,12 @@ import numpy as np
 from fastapi import status
 from sqlalchemy.orm import Session, sessionmaker
 
-from service import store
-from service.db import write_session
+from service.domain.ingest import ParsedStream
+from service.domain.schemas import IngestResult
+from service.domain.views import ViewCache
 from service.errors import ProblemError
-from service.ingest import ParsedStream
-from service.schemas import IngestResult
-from service.snapshots import SnapshotCache
+from service.storage import store
+from service.storage.db import write_session
 from tgng.learner import TGNG
 
 
@@ -70,7 +70,7 @@ def _conflict(row_steps: int, row_version: int, expected: int) -> ProblemError:
 def learn(
     factory: sessionmaker[Session],
     learners: LearnerCache,
-    snapshots: SnapshotCache,
+    views: ViewCache,
     map_id: int,
     stream: ParsedStream,
     expected_steps: int | None,
@@ -123,5 +123,5 @@ def learn(
         )
         sensor_dim, motor_dim = row.sensor_dim, row.motor_dim
     learners.put(map_id, result.version, model, new_state)
-    snapshots.publish(map_id, result.version, sensor_dim, motor_dim, new_state)
+    views.publish(map_id, result.version, sensor_dim, motor_dim, new_state)
     return result

@@ -1,0 +1,1 @@
+"""Storage: the SQL schema, engines and migrations, map rows and snapshot formats."""
