@@ -1,10 +1,15 @@
 """The TGNG learner: eqs. 1 and 2 on hand-computed cases, insertion, ageing, streaming."""
 
+import json
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from tgng import _tgng_kernel as kernel
+from tgng.exceptions import InvalidInput, NotFittedError
 from tgng.learner import TGNG
+from tgng.state import MAX_COUNT, TGNGState
 from tgng.world import explore
 
 
@@ -111,25 +116,57 @@ def test_one_batch_and_many_batches_give_the_identical_map(association, theta):
     cuts = [0, 1, 2, 17, 900, 901, 5_000, 13_333, 20_000]
     for a, b in zip(cuts, cuts[1:], strict=False):
         pieces.partial_fit(traj.sensors[a:b], traj.motors[a:b], traj.resets[a:b])
-    sa, sb = whole.get_state(), pieces.get_state()
-    assert sa.keys() == sb.keys()
-    for key in sa:
-        assert np.array_equal(sa[key], sb[key]), key
+    assert whole.get_state().differences(pieces.get_state()) == []
 
 
-def test_state_round_trip_continues_bit_for_bit():
+def test_state_round_trip_through_json_continues_bit_for_bit():
     traj = explore("teleport", 30_000, sensor="distance", seed=5)
     n = 12_345
     ref = TGNG(theta=5.0).partial_fit(traj.sensors, traj.motors, traj.resets)
     first = TGNG(theta=5.0).partial_fit(traj.sensors[:n], traj.motors[:n], traj.resets[:n])
     state = first.get_state()
-    as_lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
-    restored = TGNG.from_state(as_lists)
-    for key, value in TGNG.from_state(state).get_state().items():
-        assert np.array_equal(value, state[key]), key
+    as_json = json.loads(json.dumps(state.to_json()))
+    assert TGNGState.from_json(as_json).differences(state) == []
+    assert TGNG.from_state(state).get_state().differences(state) == []
+    restored = TGNG.from_state(TGNGState.from_json(as_json))
     restored.partial_fit(traj.sensors[n:], traj.motors[n:], traj.resets[n:])
-    for key, value in ref.get_state().items():
-        assert np.array_equal(value, restored.get_state()[key]), key
+    assert ref.get_state().differences(restored.get_state()) == []
+
+
+def test_edge_ids_are_stable_and_never_reused():
+    traj = explore("maze", 20_000, seed=2)
+    model = TGNG(max_age=10).partial_fit(traj.sensors[:10_000], traj.motors[:10_000],
+                                          traj.resets[:10_000])
+    before = dict(zip(model.edge_ids_.tolist(), map(tuple, model.edges_.tolist()), strict=True))
+    model.partial_fit(traj.sensors[10_000:], traj.motors[10_000:])  # ages edges out, compacts
+    after = dict(zip(model.edge_ids_.tolist(), map(tuple, model.edges_.tolist()), strict=True))
+    assert len(set(before) - set(after)) > 0  # some edges were removed ...
+    assert all(after[i] == before[i] for i in set(before) & set(after))  # ... others kept ids
+    ids = model.edge_ids_
+    assert (np.diff(ids) > 0).all() and ids[-1] < model.get_state().next_edge_id
+
+
+def test_take_changes_lists_what_a_store_must_write():
+    traj = explore("teleport", 30_000, seed=6)
+    S, M, R = traj.sensors, traj.motors, traj.resets
+    model = TGNG(max_age=20).partial_fit(S[:20_000], M[:20_000], R[:20_000])
+    model.take_changes()
+    old = model.get_state()
+    model.partial_fit(S[20_000:20_100], M[20_000:20_100])
+    new = model.get_state()
+    changes = model.take_changes()
+    # Replaying the changes on the old state's rows gives the new state's rows exactly.
+    rows = {int(i): k for k, i in enumerate(old.edge_ids)}
+    kept = [i for i in old.edge_ids.tolist() if i not in set(changes.removed.tolist())]
+    assert sorted(kept + [i for i in changes.edges.tolist() if i not in rows]) == \
+        new.edge_ids.tolist()
+    untouched = np.setdiff1d(new.edge_ids, changes.edges)
+    a, b = old.edge_rows(untouched), new.edge_rows(untouched)
+    for name in TGNGState.EDGE_FIELDS:
+        assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
+    assert np.array_equal(changes.nodes, np.arange(old.n_nodes, new.n_nodes))
+    assert 0 < len(changes.edges) < len(new.edge_ids) // 4  # a small part of the map
+    assert model.take_changes().edges.size == 0  # asked again: nothing new
 
 
 def test_map_grows_less_for_larger_theta():
@@ -144,8 +181,8 @@ def test_auto_theta_follows_the_mean_input_change():
     model = TGNG(theta="auto", auto_factor=0.8).partial_fit(traj.sensors, traj.motors, traj.resets)
     state = model.get_state()
     steps = np.linalg.norm(np.diff(traj.sensors, axis=0), axis=1)
-    assert state["input_change"] == pytest.approx(steps.mean())
-    assert state["n_changes"] == len(steps)
+    assert state.input_change == pytest.approx(steps.mean())
+    assert state.n_changes == len(steps)
 
 
 @pytest.mark.parametrize(
@@ -179,8 +216,11 @@ def test_invalid_batches_raise():
     model.partial_fit(X, M)
     with pytest.raises(ValueError, match="sensor dimension 2"):
         model.partial_fit(np.zeros((2, 3)), np.zeros((2, 2)))
-    with pytest.raises(AttributeError, match="not learned"):
+    with pytest.raises(NotFittedError, match="not learned"):
         TGNG().nodes_  # noqa: B018
+    assert not hasattr(TGNG(), "n_features_in_")  # NotFittedError is an AttributeError
+    with pytest.raises(InvalidInput, match="would pass"):
+        TGNG.from_state(replace(model.get_state(), n_steps=MAX_COUNT - 1)).partial_fit(X, M)
 
 
 def test_sklearn_style_params():

@@ -11,10 +11,14 @@ W : (cap_nodes, d)       node prototypes (place-cell centres in sensor space)
 adj, adj_edge : (cap_nodes, max_degree)   per node: neighbour ids and edge ids
 degree : (cap_nodes,)    neighbours in use per node
 ends : (cap_edges, 2)    the two nodes [u, v] of each undirected edge ([-1, -1]: removed)
+eid : (cap_edges,)       stable id of each edge (ids are given in creation order, never reused)
 exp : (cap_edges, 2)     experience exp_uv (traversals u -> v) and exp_vu
 mv : (cap_edges, 2, m)   mean motor vector of u -> v and of v -> u
 age : (cap_edges,)       steps since the edge last learned (GNG steps 4 and 8)
-counts : int64[2]        [n_nodes, edge slots used (removed edges included)]
+counts : int64[3]        [n_nodes, edge slots used (removed edges included), next edge id]
+node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   1 where a node or an edge slot
+                         changed (added, learned, aged, removed) since the estimator last
+                         cleared the flags: what a store must write
 
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.
@@ -72,10 +76,13 @@ def _find_edge(adj, adj_edge, degree, i, j):
 
 
 @numba.njit(cache=True)
-def _add_edge(counts, ends, adj, adj_edge, degree, i, j):
+def _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, i, j):
     e = counts[1]
     ends[e, 0] = i
     ends[e, 1] = j
+    eid[e] = counts[2]
+    counts[2] += 1
+    edge_dirty[e] = 1
     adj[i, degree[i]] = j
     adj_edge[i, degree[i]] = e
     degree[i] += 1
@@ -109,14 +116,15 @@ def mam_update(exp, mv, e, side, motor, frac, beta_m):
 
 
 @numba.njit(cache=True)
-def _update_directed(ends, exp, mv, age, e, src, motor, frac, beta_m):
+def _update_directed(ends, exp, mv, age, edge_dirty, e, src, motor, frac, beta_m):
     side = 0 if ends[e, 0] == src else 1
     mam_update(exp, mv, e, side, motor, frac, beta_m)
     age[e] = 0.0  # GNG step 7: an edge that learned is young again
+    edge_dirty[e] = 1
 
 
 @numba.njit(cache=True)
-def _remove_edge(ends, exp, adj, adj_edge, degree, e):
+def _remove_edge(ends, exp, edge_dirty, adj, adj_edge, degree, e):
     for side in range(2):
         i = ends[e, side]
         k = 0
@@ -132,26 +140,28 @@ def _remove_edge(ends, exp, adj, adj_edge, degree, e):
     ends[e, 1] = -1
     exp[e, 0] = 0.0
     exp[e, 1] = 0.0
+    edge_dirty[e] = 1
 
 
 @numba.njit(cache=True)
-def _age_edges(ends, exp, age, adj, adj_edge, degree, s1, max_age):
+def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
     """GNG steps 4 and 8: age the winner's edges; remove those older than max_age."""
     for k in range(degree[s1]):
         age[adj_edge[s1, k]] += 1.0
+        edge_dirty[adj_edge[s1, k]] = 1
     k = 0
     while k < degree[s1]:
         e = adj_edge[s1, k]
         if age[e] > max_age:
-            _remove_edge(ends, exp, adj, adj_edge, degree, e)
+            _remove_edge(ends, exp, edge_dirty, adj, adj_edge, degree, e)
         else:
             k += 1
 
 
 @numba.njit(cache=True)
 def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
-          W, adj, adj_edge, degree, ends, exp, mv, age, counts, scalars, prev, prev_x,
-          cand, delta_d):
+          W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
+          node_dirty, edge_dirty, cand, delta_d):
     """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
 
     ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
@@ -179,6 +189,7 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             for k in range(x.shape[0]):
                 W[0, k] = x[k]
             counts[0] = 1
+            node_dirty[0] = 1
             prev[0] = 0
             prev[1] += 1
             for k in range(x.shape[0]):
@@ -209,23 +220,25 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             for k in range(x.shape[0]):
                 W[r, k] = x[k]
             counts[0] = n + 1
-            _add_edge(counts, ends, adj, adj_edge, degree, r, s1)
+            node_dirty[r] = 1
+            _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, r, s1)
             s1 = r
             d = 0.0
             scalars[0] = 0.0  # the error is spent on the new node
         if not reset:
-            _age_edges(ends, exp, age, adj, adj_edge, degree, s1, max_age)
+            _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
         if not reset and s1 != s2:
             motor = M[t]
             if not trajectory:
                 # Step 7 (changed): strengthen the edge previous winner -> winner.
                 e = _find_edge(adj, adj_edge, degree, s2, s1)
                 if e < 0:
-                    e = _add_edge(counts, ends, adj, adj_edge, degree, s2, s1)
-                _update_directed(ends, exp, mv, age, e, s2, motor, 1.0, beta_m)
+                    e = _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, s2, s1)
+                _update_directed(ends, exp, mv, age, edge_dirty, e, s2, motor, 1.0, beta_m)
             else:
                 _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge,
-                                      degree, ends, exp, mv, age, counts, cand, delta_d)
+                                      degree, ends, eid, exp, mv, age, edge_dirty, counts,
+                                      cand, delta_d)
         prev[0] = s1
         prev[1] += 1
         for k in range(x.shape[0]):
@@ -236,7 +249,7 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
 
 @numba.njit(cache=True)
 def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, degree,
-                          ends, exp, mv, age, counts, cand, delta_d):
+                          ends, eid, exp, mv, age, edge_dirty, counts, cand, delta_d):
     """Update all edges from nodes the robot left to nodes it approached.
 
     Candidates are the winner s1, its neighbours, and the previous winner s2.
@@ -263,20 +276,20 @@ def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, de
     for k in range(nc):
         delta_d[k] = _dist(W, cand[k], x) - _dist(W, cand[k], prev_x)
     total = _share_pairs(cand, nc, delta_d, s1, s2, 0.0, motor, beta_m, adj, adj_edge, degree,
-                         ends, exp, mv, age, counts)
+                         ends, eid, exp, mv, age, edge_dirty, counts)
     if total <= 0.0:
         e = _find_edge(adj, adj_edge, degree, s2, s1)
         if e < 0:
-            e = _add_edge(counts, ends, adj, adj_edge, degree, s2, s1)
-        _update_directed(ends, exp, mv, age, e, s2, motor, 1.0, beta_m)
+            e = _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, s2, s1)
+        _update_directed(ends, exp, mv, age, edge_dirty, e, s2, motor, 1.0, beta_m)
         return
     _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge, degree,
-                 ends, exp, mv, age, counts)
+                 ends, eid, exp, mv, age, edge_dirty, counts)
 
 
 @numba.njit(cache=True)
 def _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge, degree,
-                 ends, exp, mv, age, counts):
+                 ends, eid, exp, mv, age, edge_dirty, counts):
     """Sum the weights Delta_a (-Delta_b) of the pairs a -> b to update (total = 0), or
     update each with frac = weight / total (total > 0); returns the sum.
 
@@ -300,6 +313,6 @@ def _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge,
             weight_sum += w
             if total > 0.0:
                 if e < 0:
-                    e = _add_edge(counts, ends, adj, adj_edge, degree, a, b)
-                _update_directed(ends, exp, mv, age, e, a, motor, w / total, beta_m)
+                    e = _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, a, b)
+                _update_directed(ends, exp, mv, age, edge_dirty, e, a, motor, w / total, beta_m)
     return weight_sum

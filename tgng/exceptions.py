@@ -9,11 +9,27 @@ working.
 
 from __future__ import annotations
 
-__all__ = ["TGNGError", "NotFittedError", "InvalidState", "NoPath", "NodeNotFound"]
+__all__ = [
+    "TGNGError",
+    "InvalidParameter",
+    "InvalidInput",
+    "NotFittedError",
+    "InvalidState",
+    "NoPath",
+    "NodeNotFound",
+]
 
 
 class TGNGError(Exception):
     """Base class of every exception the library raises on purpose."""
+
+
+class InvalidParameter(TGNGError, ValueError):
+    """A parameter (of the learner, the planner, the world) outside its valid range."""
+
+
+class InvalidInput(TGNGError, ValueError):
+    """Readings or motor vectors the learner cannot learn: wrong shape, not finite, too large."""
 
 
 class NotFittedError(TGNGError, ValueError, AttributeError):

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING
 
 import networkx as nx
 import numpy as np
 
 from tgng._tgng_kernel import nearest as _nearest
+
+if TYPE_CHECKING:
+    from tgng.state import TGNGState
 
 __all__ = ["SensorimotorGraph"]
 
@@ -82,12 +85,9 @@ class SensorimotorGraph:
                    experience=exp.copy())
 
     @classmethod
-    def from_state(cls, state: dict[str, Any]) -> SensorimotorGraph:
-        """Build from :meth:`tgng.learner.TGNG.get_state` output."""
-        E = len(state["edges"])
-        m = int(state["motor_dim"])
-        motors = np.asarray(state["motors"], dtype=np.float64).reshape(E, 2, m)
-        return cls.from_edges(state["nodes"], state["edges"], state["experience"], motors)
+    def from_state(cls, state: TGNGState) -> SensorimotorGraph:
+        """Build from a learner state (:meth:`tgng.learner.TGNG.get_state`)."""
+        return cls.from_edges(state.nodes, state.edges, state.experience, state.motors)
 
     @property
     def n_nodes(self) -> int:

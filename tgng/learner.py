@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from numbers import Real
 from typing import Any
@@ -9,14 +10,14 @@ from typing import Any
 import numpy as np
 
 from tgng import _tgng_kernel as _k
+from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFittedError
 from tgng.graph import SensorimotorGraph
+from tgng.state import MAX_COUNT, StateChanges, TGNGState
 
 __all__ = ["TGNG", "ASSOCIATIONS"]
 
 #: Association modes: the winner edge only, or all trajectory edges.
 ASSOCIATIONS = ("winner", "trajectory")
-
-_STATE_VERSION = 1
 
 
 class TGNG:
@@ -62,6 +63,9 @@ class TGNG:
         Node prototypes (place-cell centres), in insertion order.
     edges_ : ndarray of int64, shape (n_all_edges, 2)
         The two nodes ``[u, v]`` of every edge, in creation order.
+    edge_ids_ : ndarray of int64, shape (n_all_edges,)
+        Stable id of every edge: given at creation, kept until the edge is removed, never
+        reused (see :class:`tgng.state.TGNGState`).
     experience_ : ndarray, shape (n_all_edges, 2)
         :math:`exp_{uv}` and :math:`exp_{vu}`: update fractions received per direction.
         An edge is traversable in a direction only where its experience is > 0.
@@ -78,6 +82,8 @@ class TGNG:
         Readings learned so far.
     n_nodes_, n_edges_ : int
         Node count, and count of edges with experience in at least one direction.
+    n_features_in_ : int
+        :math:`d`, the length of a reading (set by the first :meth:`partial_fit`).
 
     Notes
     -----
@@ -145,48 +151,68 @@ class TGNG:
         self.auto_factor = auto_factor
 
     # ---------------------------------------------------------------- params
-    def get_params(self) -> dict[str, Any]:
-        """The constructor parameters as a dict."""
-        return {
-            "theta": self.theta,
-            "delta": self.delta,
-            "beta_m": self.beta_m,
-            "association": self.association,
-            "max_age": self.max_age,
-            "auto_factor": self.auto_factor,
-        }
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        """The keyword-only parameters of ``__init__``, in order (scikit-learn's rule)."""
+        sig = inspect.signature(cls.__init__)
+        return [p.name for p in sig.parameters.values() if p.kind is p.KEYWORD_ONLY]
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The constructor parameters as a dict, read from ``__init__``'s signature.
+
+        ``deep`` is accepted for scikit-learn compatibility (there are no sub-estimators).
+        """
+        return {name: getattr(self, name) for name in self._param_names()}
 
     def set_params(self, **params: Any) -> TGNG:
-        """Set constructor parameters; unknown names raise ValueError."""
-        valid = self.get_params()
+        """Set constructor parameters; an unknown name raises :class:`InvalidParameter`."""
+        valid = self._param_names()
         for key, value in params.items():
             if key not in valid:
-                raise ValueError(f"unknown TGNG parameter {key!r}; valid: {sorted(valid)}")
+                raise InvalidParameter(f"unknown TGNG parameter {key!r}; valid: {sorted(valid)}")
             setattr(self, key, value)
         return self
 
     def validate_params(self) -> None:
-        """Check the constructor parameters; raise ValueError naming the first bad one."""
+        """Check the constructor parameters.
+
+        Raises
+        ------
+        InvalidParameter
+            Naming the first parameter out of its range (a ``ValueError``).
+        """
+        def bad(message: str) -> InvalidParameter:
+            return InvalidParameter(message)
+
         if isinstance(self.theta, str):
             if self.theta != "auto":
-                raise ValueError(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
-        elif not (isinstance(self.theta, Real) and math.isfinite(self.theta) and self.theta > 0):
-            raise ValueError(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
+                raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
+        elif not (isinstance(self.theta, Real) and not isinstance(self.theta, bool)
+                  and math.isfinite(self.theta) and self.theta > 0):
+            raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
         for name in ("delta", "beta_m"):
             v = getattr(self, name)
-            if not (isinstance(v, Real) and 0 < v <= 1):
-                raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+            if not (isinstance(v, Real) and not isinstance(v, bool) and 0 < v <= 1):
+                raise bad(f"{name} must be in (0, 1], got {v!r}")
         if self.association not in ASSOCIATIONS:
-            raise ValueError(f"association must be one of {ASSOCIATIONS}, got {self.association!r}")
+            raise bad(f"association must be one of {ASSOCIATIONS}, got {self.association!r}")
         age = self.max_age
         valid_age = isinstance(age, int) and not isinstance(age, bool) and age >= 1
         if age is not None and not valid_age:
-            raise ValueError(f"max_age must be an integer >= 1 or None, got {self.max_age!r}")
-        if not (isinstance(self.auto_factor, Real) and math.isfinite(self.auto_factor)
-                and self.auto_factor > 0):
-            raise ValueError(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
+            raise bad(f"max_age must be an integer >= 1 or None, got {self.max_age!r}")
+        if not (isinstance(self.auto_factor, Real) and not isinstance(self.auto_factor, bool)
+                and math.isfinite(self.auto_factor) and self.auto_factor > 0):
+            raise bad(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
 
     # --------------------------------------------------------------- learning
+    def fit(self, sensors, motors, resets=None) -> TGNG:
+        """Forget everything learned, then :meth:`partial_fit` one stream (scikit-learn's
+        ``fit``: the same stream always gives the same map)."""
+        for name in list(vars(self)):
+            if name.startswith("_"):
+                delattr(self, name)
+        return self.partial_fit(sensors, motors, resets)
+
     def partial_fit(self, sensors, motors, resets=None) -> TGNG:
         """Learn from a batch of consecutive readings.
 
@@ -194,9 +220,10 @@ class TGNG:
         ----------
         sensors : array_like, shape (n, d)
             Readings, in time order.
-        motors : array_like, shape (n, m)
-            ``motors[t]`` is the motor vector executed to arrive at ``sensors[t]``.
-            Rows where an episode starts are not used (pass zeros).
+        motors : array_like, shape (n, m) or (n,)
+            ``motors[t]`` is the motor vector executed to arrive at ``sensors[t]``
+            (shape (n,): one motor dimension). Rows where an episode starts are not
+            used (pass zeros).
         resets : array_like of bool, shape (n,), optional
             True where a new episode starts: no edge is learned from the previous
             reading to this one. Default: no resets (the stream continues the
@@ -208,38 +235,57 @@ class TGNG:
 
         Raises
         ------
-        ValueError
-            On invalid parameters, wrong shapes, dimensions that differ from
-            earlier batches, or non-finite values.
+        InvalidParameter
+            On invalid parameters.
+        InvalidInput
+            On wrong shapes, dimensions that differ from earlier batches, non-finite
+            values, or a step count that would pass 2**63 - 1.
 
         Learning N rows in one call or in any split into several calls gives the
         identical map.
         """
         self.validate_params()
-        X = np.ascontiguousarray(sensors, dtype=np.float64)
-        M = np.ascontiguousarray(motors, dtype=np.float64)
+        if motors is None:  # worded as scikit-learn's checks expect of a missing target
+            raise InvalidInput("motors are missing: TGNG requires y to be passed, but the "
+                               "target y is None (y is the motor stream)")
+        if hasattr(sensors, "toarray") or hasattr(motors, "toarray"):
+            raise InvalidInput("sparse input is not supported: pass dense arrays")
+        try:
+            X, M = np.asarray(sensors), np.asarray(motors)
+            if np.iscomplexobj(X) or np.iscomplexobj(M):
+                raise InvalidInput("Complex data not supported: pass real numbers")
+            X = np.ascontiguousarray(X, dtype=np.float64)
+            M = np.ascontiguousarray(M, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, InvalidInput):
+                raise
+            raise InvalidInput(f"sensors and motors must be arrays of numbers: {exc}") from None
+        if M.ndim == 1:  # one motor dimension
+            M = M.reshape(-1, 1)
         if X.ndim != 2 or X.shape[1] < 1:
-            raise ValueError(f"sensors must be a 2-D array (n, d), got shape {X.shape}")
+            raise InvalidInput(f"sensors must be a 2-D array (n, d), got shape {X.shape}")
         if M.ndim != 2 or M.shape[0] != X.shape[0] or M.shape[1] < 1:
-            raise ValueError(
+            raise InvalidInput(
                 f"motors must be a 2-D array with one row per reading ({X.shape[0]}), "
                 f"got shape {M.shape}"
             )
         R = (np.zeros(X.shape[0], dtype=np.bool_) if resets is None
              else np.ascontiguousarray(resets, dtype=np.bool_))
         if R.shape != (X.shape[0],):
-            raise ValueError(f"resets must have shape ({X.shape[0]},), got {R.shape}")
+            raise InvalidInput(f"resets must have shape ({X.shape[0]},), got {R.shape}")
         if not np.all(np.isfinite(X)):
-            raise ValueError("sensors contain NaN or infinity")
+            raise InvalidInput("sensors contain NaN or infinity")
         if not np.all(np.isfinite(M)):
-            raise ValueError("motors contain NaN or infinity")
+            raise InvalidInput("motors contain NaN or infinity")
         if not hasattr(self, "_W"):
             self._allocate(X.shape[1], M.shape[1])
         elif X.shape[1] != self._W.shape[1] or M.shape[1] != self._mv.shape[2]:
-            raise ValueError(
+            raise InvalidInput(
                 f"this map has sensor dimension {self._W.shape[1]} and motor dimension "
                 f"{self._mv.shape[2]}, got {X.shape[1]} and {M.shape[1]}"
             )
+        if X.shape[0] > MAX_COUNT - int(self._prev[1]):
+            raise InvalidInput(f"the step count would pass {MAX_COUNT}")
         theta = 0.0 if self.theta == "auto" else float(self.theta)
         kappa = float(self.auto_factor) if self.theta == "auto" else 0.0
         max_age = math.inf if self.max_age is None else float(self.max_age)
@@ -248,9 +294,9 @@ class TGNG:
             done, code = _k.learn(
                 X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
                 self.association == "trajectory", max_age,
-                self._W, self._adj, self._adj_edge, self._degree, self._ends, self._exp,
-                self._mv, self._age, self._counts, self._scalars, self._prev, self._prev_x,
-                self._cand, self._delta_d,
+                self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,
+                self._exp, self._mv, self._age, self._counts, self._scalars, self._prev,
+                self._prev_x, self._node_dirty, self._edge_dirty, self._cand, self._delta_d,
             )
             start += done
             if code:
@@ -265,14 +311,18 @@ class TGNG:
         self._adj = np.full((nodes, degree), -1, dtype=np.int64)
         self._adj_edge = np.full((nodes, degree), -1, dtype=np.int64)
         self._degree = np.zeros(nodes, dtype=np.int64)
+        self._node_dirty = np.zeros(nodes, dtype=np.uint8)
         self._ends = np.zeros((edges, 2), dtype=np.int64)
+        self._eid = np.zeros(edges, dtype=np.int64)
         self._exp = np.zeros((edges, 2))
         self._mv = np.zeros((edges, 2, m))
         self._age = np.zeros(edges)
-        self._counts = np.zeros(2, dtype=np.int64)
+        self._edge_dirty = np.zeros(edges, dtype=np.uint8)
+        self._counts = np.zeros(3, dtype=np.int64)
         self._scalars = np.zeros(3)
         self._prev = np.array([-1, 0], dtype=np.int64)
         self._prev_x = np.zeros(d)
+        self._removed: list[np.ndarray] = []  # ids of removed edges compaction dropped
         self._scratch(degree)
 
     def _scratch(self, degree: int) -> None:
@@ -293,14 +343,17 @@ class TGNG:
             self._adj = bigger(self._adj, n, fill=-1)
             self._adj_edge = bigger(self._adj_edge, n, fill=-1)
             self._degree = bigger(self._degree, n)
+            self._node_dirty = bigger(self._node_dirty, n)
         elif code == _k.FULL_EDGES:
             self._compact_edges()
             if self._counts[1] > self._ends.shape[0] // 2:
                 n = 2 * self._ends.shape[0]
                 self._ends = bigger(self._ends, n)
+                self._eid = bigger(self._eid, n)
                 self._exp = bigger(self._exp, n)
                 self._mv = bigger(self._mv, n)
                 self._age = bigger(self._age, n)
+                self._edge_dirty = bigger(self._edge_dirty, n)
         elif code == _k.FULL_DEGREE:
             n = 2 * self._adj.shape[1]
             self._adj = bigger(self._adj, n, axis=1, fill=-1)
@@ -308,12 +361,14 @@ class TGNG:
             self._scratch(n)
 
     def _compact_edges(self) -> None:
-        """Drop the slots of removed edges, keeping the order of the others."""
+        """Drop the slots of removed edges, keeping the order (and ids) of the others."""
         used = self._counts[1]
         alive = self._ends[:used, 0] >= 0
+        # A removed edge still flagged has not been reported by take_changes(): keep its id.
+        self._removed.append(self._eid[:used][~alive & (self._edge_dirty[:used] > 0)].copy())
         new_id = np.cumsum(alive) - 1
         kept = int(alive.sum())
-        for a in (self._ends, self._exp, self._mv, self._age):
+        for a in (self._ends, self._eid, self._exp, self._mv, self._age, self._edge_dirty):
             a[:kept] = a[:used][alive]
             a[kept:used] = 0
         linked = self._adj_edge >= 0
@@ -326,10 +381,35 @@ class TGNG:
         used = self._counts[1]
         return a[:used][self._ends[:used, 0] >= 0]
 
+    def take_changes(self) -> StateChanges:
+        """What changed since the learner was restored (or created) or last asked, and forget it.
+
+        This is what a store writes after an ingest: the nodes added, the edges added, learned
+        or aged (by stable id), and the ids of edges removed.
+
+        Raises
+        ------
+        NotFittedError
+            Before anything is learned or restored.
+        """
+        self._check_fitted()
+        n, used = int(self._counts[0]), int(self._counts[1])
+        nodes = np.flatnonzero(self._node_dirty[:n]).astype(np.int64)
+        flagged = self._edge_dirty[:used] > 0
+        alive = self._ends[:used, 0] >= 0
+        edges = self._eid[:used][flagged & alive]
+        removed = np.concatenate([*self._removed, self._eid[:used][flagged & ~alive]])
+        self._node_dirty[:] = 0
+        self._edge_dirty[:] = 0
+        self._removed = []
+        return StateChanges(nodes=nodes, edges=edges, removed=np.sort(removed).astype(np.int64))
+
     # ------------------------------------------------------- learned state
     def _check_fitted(self) -> None:
         if not hasattr(self, "_W"):
-            raise AttributeError("this TGNG has not learned anything yet; call partial_fit first")
+            raise NotFittedError(
+                "this TGNG has not learned anything yet; call partial_fit first"
+            )
 
     @property
     def nodes_(self) -> np.ndarray:
@@ -339,6 +419,10 @@ class TGNG:
     @property
     def edges_(self) -> np.ndarray:
         return self._live(self._ends)
+
+    @property
+    def edge_ids_(self) -> np.ndarray:
+        return self._live(self._eid)
 
     @property
     def experience_(self) -> np.ndarray:
@@ -364,17 +448,22 @@ class TGNG:
 
     @property
     def n_steps_(self) -> int:
-        return int(self._prev[1]) if hasattr(self, "_W") else 0
+        self._check_fitted()
+        return int(self._prev[1])
 
     @property
     def n_nodes_(self) -> int:
-        return int(self._counts[0]) if hasattr(self, "_W") else 0
+        self._check_fitted()
+        return int(self._counts[0])
 
     @property
     def n_edges_(self) -> int:
-        if not hasattr(self, "_W"):
-            return 0
         return int(np.count_nonzero(self.experience_.sum(axis=1) > 0))
+
+    @property
+    def n_features_in_(self) -> int:
+        self._check_fitted()
+        return int(self._W.shape[1])
 
     def graph(self) -> SensorimotorGraph:
         """The learned map as an immutable graph of traversable directed edges."""
@@ -383,93 +472,90 @@ class TGNG:
                                             self.motors_)
 
     # ------------------------------------------------------ export / restore
-    def get_state(self) -> dict[str, Any]:
-        """Everything needed to continue learning bit-for-bit, as plain values.
-
-        Returns
-        -------
-        dict
-            ``version``, ``params``, ``nodes`` (N, d), ``edges`` (E, 2) int64,
-            ``experience`` (E, 2), ``motors`` (E, 2, m), ``motor_dim``, ``age`` (E,), ``error``,
-            ``previous_winner``, ``previous_input`` (d,) or None, ``n_steps``,
-            ``input_change`` and ``n_changes`` (the running mean behind
-            ``theta="auto"``). Arrays are copies.
-        """
-        self._check_fitted()
-        return {
-            "version": _STATE_VERSION,
-            "params": self.get_params(),
-            "nodes": self.nodes_.copy(),
-            "edges": self.edges_.copy(),
-            "experience": self.experience_.copy(),
-            "motors": self.motors_.copy(),
-            "motor_dim": int(self._mv.shape[2]),
-            "age": self.age_.copy(),
-            "error": float(self._scalars[0]),
-            "previous_winner": int(self._prev[0]),
-            "previous_input": self._prev_x.copy() if self._counts[0] else None,
-            "n_steps": int(self._prev[1]),
-            "input_change": float(self._scalars[1]),
-            "n_changes": float(self._scalars[2]),
-        }
-
-    @classmethod
-    def from_state(cls, state: dict[str, Any]) -> TGNG:
-        """Rebuild a learner from :meth:`get_state` output (lists are accepted too).
+    def get_state(self) -> TGNGState:
+        """Everything needed to continue learning bit-for-bit (arrays are copies).
 
         Raises
         ------
-        ValueError
-            If the state is inconsistent (shapes, edge ends, winner out of range).
+        NotFittedError
+            Before anything is learned or restored.
         """
-        if state.get("version", _STATE_VERSION) != _STATE_VERSION:
-            raise ValueError(f"unsupported TGNG state version {state.get('version')!r}")
-        model = cls(**state["params"])
-        model.validate_params()
-        nodes = np.asarray(state["nodes"], dtype=np.float64)
-        motors = np.asarray(state["motors"], dtype=np.float64)
-        edges = np.asarray(state["edges"], dtype=np.int64).reshape(-1, 2)
-        experience = np.asarray(state["experience"], dtype=np.float64).reshape(-1, 2)
-        if nodes.ndim != 2 or nodes.shape[0] < 1:
-            raise ValueError("state nodes must be a non-empty (N, d) array")
-        N, d = nodes.shape
-        E = edges.shape[0]
-        m = int(state["motor_dim"])
-        if m < 1 or motors.size != E * 2 * m or experience.shape[0] != E:
-            raise ValueError("state edges, experience and motors disagree in length")
-        if E and (edges.min() < 0 or edges.max() >= N or np.any(edges[:, 0] == edges[:, 1])):
-            raise ValueError("state edges refer to missing nodes or loop on one node")
-        prev = int(state["previous_winner"])
-        if not -1 <= prev < N:
-            raise ValueError("state previous_winner is not a node")
-        motors = motors.reshape(E, 2, m)
+        self._check_fitted()
+        n = int(self._counts[0])
+        return TGNGState(
+            params=self.get_params(),
+            sensor_dim=int(self._W.shape[1]),
+            motor_dim=int(self._mv.shape[2]),
+            nodes=self.nodes_,
+            edge_ids=self.edge_ids_,
+            edges=self.edges_,
+            experience=self.experience_,
+            motors=self.motors_,
+            age=self.age_,
+            next_edge_id=int(self._counts[2]),
+            error=float(self._scalars[0]),
+            previous_winner=int(self._prev[0]),
+            previous_input=self._prev_x if n else None,
+            n_steps=int(self._prev[1]),
+            input_change=float(self._scalars[1]),
+            n_changes=float(self._scalars[2]),
+        )
+
+    @classmethod
+    def from_state(cls, state: TGNGState) -> TGNG:
+        """A learner that continues ``state`` exactly (:meth:`get_state`'s inverse).
+
+        Nothing is marked changed (see :meth:`take_changes`): the state is taken as stored.
+
+        Raises
+        ------
+        InvalidState
+            If the state breaks one of its invariants (:meth:`TGNGState.validate`).
+        """
+        if not isinstance(state, TGNGState):
+            raise InvalidState(f"expected a TGNGState, got {type(state).__name__}")
+        state.validate()
+        model = cls(**state.params)
+        N, d = state.nodes.shape
+        E, m = len(state.edge_ids), state.motor_dim
+        edges = state.edges
         degree = np.bincount(edges.ravel(), minlength=N) if E else np.zeros(N, dtype=np.int64)
-        max_deg = max(16, 1 << int(degree.max() + 2).bit_length())
+        max_deg = max(16, 1 << int(degree.max(initial=0) + 2).bit_length())
         cap_n = max(256, 2 * N)
         model._allocate(d, m, nodes=cap_n, degree=max_deg, edges=max(4 * cap_n, 2 * E))
-        age = np.asarray(state["age"], dtype=np.float64).reshape(-1)
-        if age.shape != (E,):
-            raise ValueError("state age and edges disagree in length")
-        model._age[:E] = age
-        model._W[:N] = nodes
+        model._W[:N] = state.nodes
         model._ends[:E] = edges
-        model._exp[:E] = experience
-        model._mv[:E] = motors
-        for e, (u, v) in enumerate(edges):
+        model._eid[:E] = state.edge_ids
+        model._exp[:E] = state.experience
+        model._mv[:E] = state.motors
+        model._age[:E] = state.age
+        # Adjacency in edge-creation order, as the kernel keeps it.
+        for e, (u, v) in enumerate(edges.tolist()):
             model._adj[u, model._degree[u]] = v
             model._adj_edge[u, model._degree[u]] = e
             model._degree[u] += 1
             model._adj[v, model._degree[v]] = u
             model._adj_edge[v, model._degree[v]] = e
             model._degree[v] += 1
-        model._counts[:] = (N, E)
-        model._scalars[:] = (float(state["error"]), float(state.get("input_change", 0.0)),
-                             float(state.get("n_changes", 0.0)))
-        model._prev[:] = (prev, int(state["n_steps"]))
-        if state.get("previous_input") is not None:
-            model._prev_x[:] = np.asarray(state["previous_input"], dtype=np.float64)
+        model._counts[:] = (N, E, state.next_edge_id)
+        model._scalars[:] = (state.error, state.input_change, state.n_changes)
+        model._prev[:] = (state.previous_winner, state.n_steps)
+        if state.previous_input is not None:
+            model._prev_x[:] = state.previous_input
         return model
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"TGNG({args})"
+
+    def __sklearn_is_fitted__(self) -> bool:
+        """Whether anything was learned or restored (scikit-learn's ``check_is_fitted``)."""
+        return hasattr(self, "_W")
+
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn's estimator tags (read only by scikit-learn, which is not a dependency):
+        an unsupervised estimator whose "target" is the motor stream, dense input only."""
+        from sklearn.utils import Tags, TargetTags  # noqa: PLC0415 - only sklearn calls this
+
+        return Tags(estimator_type=None, target_tags=TargetTags(required=True),
+                    transformer_tags=None, regressor_tags=None, classifier_tags=None)
