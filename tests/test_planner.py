@@ -55,10 +55,52 @@ def test_direction_penalty_example_of_section_3d():
     assert propagation_factors(g, Constraints({"-x": 1.0}), gamma=0.9) == pytest.approx([0.9])
 
 
-def test_effort_is_subtracted_per_traversal():
-    g = graph_from(3, CHAIN)
+def test_effort_is_charged_per_unit_of_motor_norm():
+    # edge 0 -> 1 moves 2 blocks (norm 2), edge 1 -> 2 half a block (norm .5)
+    g = graph_from(3, [(0, 1, [1.2, 1.6]), (1, 2, [0.0, -0.5])])
     a = goal_activation(g, 2, Constraints(effort=0.1), gamma=0.9)
-    assert np.allclose(a, [0.9 * (0.9 - 0.1) - 0.1, 0.9 - 0.1, 1.0])
+    a1 = 0.9 * 1.0 - 0.1 * 0.5  # a_i = gamma a_j - e ||mv_ij||
+    assert a == pytest.approx([0.9 * a1 - 0.1 * 2.0, a1, 1.0], abs=1e-12)
+    # an effort larger than what an edge keeps clips the activation at 0
+    assert goal_activation(g, 2, Constraints(effort=1.0), gamma=0.9) == pytest.approx(
+        [0.0, 0.4, 1.0], abs=1e-12)
+
+
+# Route A, 0 -> 1 -> 4: two hops of norm 3. Route B, 0 -> 2 -> 3 -> 4: three hops of norm 1.
+TWO_ROUTES = [(0, 1, [1.8, 2.4]), (1, 4, [3.0, 0.0]),
+              (0, 2, [0.6, 0.8]), (2, 3, [0.0, 1.0]), (3, 4, [1.0, 0.0])]
+
+
+def test_effort_per_norm_and_a_fixed_effort_per_hop_choose_different_routes():
+    gamma, e = 0.9, 0.05
+    # By hand, a_i = gamma a_j - e ||mv_ij||:
+    a1 = gamma * 1.0 - 3 * e  # .75
+    a3 = gamma * 1.0 - 1 * e  # .85
+    a2 = gamma * a3 - 1 * e  # .715
+    via_a = gamma * a1 - 3 * e  # .525
+    via_b = gamma * a2 - 1 * e  # .5935
+    assert via_b > via_a
+    g = graph_from(5, TWO_ROUTES)
+    a = goal_activation(g, 4, Constraints(effort=e), gamma=gamma)
+    assert a == pytest.approx([via_b, a1, a2, a3, 1.0], abs=1e-12)
+    p = plan(g, 0, 4, Constraints(effort=e), gamma=gamma)
+    assert p.nodes == [0, 2, 3, 4]
+    assert p.activation == pytest.approx(via_b, abs=1e-12)
+    # A fixed effort e per hop is the same effort on unit-norm motor vectors: there
+    # the fewer hops of route A win (gamma (gamma - e) - e = .715 > .5935).
+    unit = [(i, j, np.array(m) / np.linalg.norm(m)) for i, j, m in TWO_ROUTES]
+    per_hop = plan(graph_from(5, unit), 0, 4, Constraints(effort=e), gamma=gamma)
+    assert per_hop.nodes == [0, 1, 4]
+    assert per_hop.activation == pytest.approx(gamma * (gamma - e) - e, abs=1e-12)
+    # and without effort route A wins too (gamma^2 > gamma^3)
+    assert plan(g, 0, 4, gamma=gamma).nodes == [0, 1, 4]
+
+
+def test_an_edge_without_movement_costs_no_effort():
+    g = graph_from(3, [(0, 1, [0.0, 0.0]), (1, 2, [2.0, 0.0])])
+    a = goal_activation(g, 2, Constraints(effort=0.1), gamma=0.9)
+    assert a == pytest.approx([0.9 * (0.9 - 0.2), 0.9 - 0.2, 1.0], abs=1e-12)
+    assert plan(g, 0, 2, Constraints(effort=0.1), gamma=0.9).nodes == [0, 1, 2]
 
 
 def test_plan_takes_the_cheaper_route_and_constraints_reroute_it():
@@ -166,7 +208,8 @@ def test_iterating_eq3_and_dijkstra_give_the_same_activation(seed):
         {"+x": float(rng.uniform()), "-y": float(rng.uniform())} if seed % 2 else {},
         avoid_nodes=set(rng.integers(0, g.n_nodes, size=2).tolist()) - {goal} if seed % 3 == 0
         else set(),
-        effort=float(rng.uniform(0, 0.05)) if seed % 4 == 1 else 0.0,
+        # small efforts, and on seeds 3 mod 4 efforts large enough to clip activity at 0
+        effort=float(rng.uniform(0, 0.05 if seed % 4 == 1 else 0.3)) if seed % 2 else 0.0,
     )
     gamma = float(rng.uniform(0.5, 0.99))
     exact = goal_activation(g, goal, constraints, gamma=gamma)

@@ -3,15 +3,20 @@ r"""Goal-directed activity propagation (eq. 3) and plans on a sensorimotor graph
 The activation of node :math:`i` toward a goal obeys eq. 3,
 
 .. math:: a_i \leftarrow a_i + \beta_a \left(\max\{a_i(g),\ \max_{j:\,exp_{ij}>0}
-          \gamma_{ij} a_j - e\} - a_i\right),
+          \gamma_{ij} a_j - e \|mv_{ij}\|\} - a_i\right),
 
 with goal significance :math:`a_i(g)` (1 at the goal, 0 elsewhere), propagation
 factor :math:`\gamma_{ij}` (:math:`\gamma` lowered by direction penalties, section
-III-D) and a fixed effort :math:`e` per traversal (0 by default). Its fixed point
-is :math:`a_i = \max_{\text{paths } i \to g} \prod \gamma_{ij}` when :math:`e = 0`:
+III-D) and an effort :math:`e` per unit of motor-vector norm (0 by default):
+traversing edge :math:`ij` costs :math:`e \|mv_{ij}\|` activity, the paper's
+"fixed 'effort' penalty dependent on the executed motor vector" (section II-B).
+Activity is clipped at 0 (an edge cannot propagate negative activity). The
+fixed point is
+:math:`a_i = \max_{\text{paths } i \to g} \prod \gamma_{ij}` when :math:`e = 0`:
 a shortest-path problem on weights :math:`-\log \gamma_{ij}`, solved exactly by
-Dijkstra (:func:`goal_activation`). :func:`propagate_activity` iterates eq. 3 as
-written, for reference and tests.
+Dijkstra (:func:`goal_activation`); with :math:`e > 0` a label-setting search on
+the same order solves it exactly too. :func:`propagate_activity` iterates eq. 3
+as written, for reference and tests.
 """
 
 from __future__ import annotations
@@ -89,7 +94,9 @@ class Constraints:
     avoid_nodes : iterable of int
         Nodes a plan may not enter (their activation is 0).
     effort : float
-        Fixed activity :math:`e \\ge 0` lost per traversal (eq. 3 with effort).
+        Activity :math:`e \\ge 0` lost per unit of motor-vector norm: traversing
+        edge :math:`ij` propagates :math:`\\gamma_{ij} a_j - e \\|mv_{ij}\\|` (eq. 3
+        with effort; Euclidean norm, in the motor vectors' units).
     """
 
     direction_penalties: Mapping[str, float] = field(default_factory=dict)
@@ -189,9 +196,9 @@ def goal_activation(graph: SensorimotorGraph, goal: int, constraints: Constraint
     With no effort this is Dijkstra on weights :math:`-\\log \\gamma_{ij}` over the
     reversed edges (activity flows from j back to i along i -> j), via
     ``scipy.sparse.csgraph``. With effort :math:`e > 0`, the update
-    :math:`a \\mapsto \\gamma_{ij} a - e` is still monotone and never increases
-    activity, so a label-setting search (Dijkstra's, popping the highest
-    activation first) is exact too.
+    :math:`a \\mapsto \\max(\\gamma_{ij} a - e \\|mv_{ij}\\|, 0)` is still monotone
+    and never increases activity, so a label-setting search (Dijkstra's, popping
+    the highest activation first) is exact too.
 
     Raises
     ------
@@ -203,13 +210,21 @@ def goal_activation(graph: SensorimotorGraph, goal: int, constraints: Constraint
                         propagation_factors(graph, constraints, gamma=gamma))
 
 
+def _effort_costs(graph: SensorimotorGraph, constraints: Constraints | None) -> np.ndarray | None:
+    r""":math:`e \|mv_{ij}\|`, the activity each out-edge costs, shape (nnz,); None if
+    :math:`e = 0`."""
+    if constraints is None or constraints.effort == 0.0:
+        return None
+    return constraints.effort * graph.motor_norm
+
+
 def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints | None,
                  factor: np.ndarray) -> np.ndarray:
     """:func:`goal_activation` for precomputed propagation factors."""
-    effort = constraints.effort if constraints else 0.0
     if constraints and goal in constraints.avoid_nodes:
         return np.zeros(graph.n_nodes)
-    if effort == 0.0:
+    cost = _effort_costs(graph, constraints)
+    if cost is None:
         keep = factor > 0
         # Reversed graph: an edge j <- i of weight -log gamma_ij, > 0 since gamma_ij < 1
         # (scipy would read an explicit 0 as "no edge").
@@ -217,11 +232,26 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
                          shape=(graph.n_nodes, graph.n_nodes))
         dist = dijkstra(rev, directed=True, indices=goal)
         return np.exp(-dist)
-    return _activation_with_effort(graph, goal, factor, effort)
+    return _activation_with_effort(graph, goal, factor, cost)
 
 
 def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndarray,
-                            effort: float) -> np.ndarray:
+                            cost: np.ndarray) -> np.ndarray:
+    r"""Label-setting search for the fixed point of eq. 3 with effort.
+
+    Traversing edge :math:`ij` maps :math:`a_j` to
+    :math:`f_{ij}(a_j) = \gamma_{ij} a_j - e \|mv_{ij}\|`. Every :math:`f_{ij}` is
+    monotone (a higher :math:`a_j` never gives a lower :math:`a_i`) and never
+    increases activity (:math:`f_{ij}(a) \le \gamma_{ij} a < a` for :math:`a > 0`,
+    since :math:`\gamma_{ij} < 1` and the cost is :math:`\ge 0`), so the node of
+    highest tentative activation can gain nothing from a node still below it:
+    popping nodes highest first, each node's first pop is final, as in Dijkstra's
+    algorithm. An edge with :math:`\|mv_{ij}\| = 0` costs no effort and is still
+    fine: it keeps only :math:`\gamma_{ij} < 1` of the activity, so activity
+    strictly decreases along it as well (label setting needs only
+    :math:`f_{ij}(a) \le a`; the strict decrease is what keeps :func:`plan`'s walk
+    from looping).
+    """
     # Incoming edges of each node (CSR of the reversed graph).
     order = np.argsort(graph.indices, kind="stable")
     rev_src = graph.sources[order]
@@ -232,7 +262,8 @@ def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndar
     done = np.zeros(graph.n_nodes, dtype=bool)
     tie = count()
     heap = [(-1.0, next(tie), goal)]
-    # Invariant: a node popped for the first time holds its final activation.
+    # Invariant: a node popped for the first time holds its final activation (every
+    # f_ij is monotone and f_ij(a) < a, see above).
     while heap:
         neg, _, j = heapq.heappop(heap)
         if done[j]:
@@ -240,7 +271,9 @@ def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndar
         done[j] = True
         for k in range(rev_ptr[j], rev_ptr[j + 1]):
             i = rev_src[k]
-            a = factor[order[k]] * -neg - effort
+            # eq. 3 with effort: a_i = max_j (gamma_ij a_j - e ||mv_ij||); kept only if it
+            # beats act[i] >= 0, which clips activity at 0
+            a = factor[order[k]] * -neg - cost[order[k]]
             if a > act[i] and not done[i]:
                 act[i] = a
                 heapq.heappush(heap, (-a, next(tie), i))
@@ -269,7 +302,9 @@ def propagate_activity(graph: SensorimotorGraph, goal: int, constraints: Constra
     if not 0.0 < beta_a <= 1.0:
         raise ValueError(f"beta_a must be in (0, 1], got {beta_a!r}")
     factor = propagation_factors(graph, constraints, gamma=gamma)
-    effort = constraints.effort if constraints else 0.0
+    cost = _effort_costs(graph, constraints)
+    if cost is None:
+        cost = 0.0
     significance = np.zeros(graph.n_nodes)
     significance[goal] = 1.0
     if constraints and constraints.avoid_nodes:
@@ -278,9 +313,10 @@ def propagate_activity(graph: SensorimotorGraph, goal: int, constraints: Constra
     src = graph.sources
     for _ in range(max_iter):
         best = np.zeros(graph.n_nodes)
-        # max over j with exp_ij > 0 of gamma_ij a_j - e (clipped at 0: no negative activity)
-        np.maximum.at(best, src, np.maximum(factor * a[graph.indices] - effort, 0.0))
-        # eq. 3: a_i <- a_i + beta_a (max{a_i(g), max_j gamma_ij a_j} - a_i)
+        # max over j with exp_ij > 0 of gamma_ij a_j - e ||mv_ij|| (clipped at 0: no
+        # negative activity)
+        np.maximum.at(best, src, np.maximum(factor * a[graph.indices] - cost, 0.0))
+        # eq. 3: a_i <- a_i + beta_a (max{a_i(g), max_j gamma_ij a_j - e ||mv_ij||} - a_i)
         new = a + beta_a * (np.maximum(significance, best) - a)
         if np.max(np.abs(new - a)) <= tol:
             return new
@@ -327,8 +363,9 @@ class GoalField:
         The fixed point of eq. 3 (:func:`goal_activation`).
     next_edge : ndarray of int64, shape (N,)
         For each node, the out-edge (position in ``graph.indices``) maximising
-        :math:`\gamma_{ij} a_j - e`, the term that set :math:`a_i` in eq. 3 (the
-        first such edge on a tie); -1 at the goal and where the activation is 0.
+        :math:`\gamma_{ij} a_j - e \|mv_{ij}\|`, the term that set :math:`a_i` in
+        eq. 3 (the first such edge on a tie); -1 at the goal and where the
+        activation is 0.
     next_node : ndarray of int64, shape (N,)
         The target of ``next_edge`` (-1 where it is -1).
     """
@@ -362,8 +399,9 @@ def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | N
     goal = _check_node(graph, goal, "goal")
     factor = propagation_factors(graph, constraints, gamma=gamma)
     a = _fixed_point(graph, goal, constraints, factor)
-    effort = constraints.effort if constraints else 0.0
-    score = factor * a[graph.indices] - effort
+    cost = _effort_costs(graph, constraints)
+    # the term of eq. 3 each out-edge offers its source: gamma_ij a_j - e ||mv_ij||
+    score = factor * a[graph.indices] - (0.0 if cost is None else cost)
     # Sorting by source, then by score descending (stably, so the first edge wins a
     # tie) puts each node's best out-edge at the start of its CSR segment.
     order = np.lexsort((-score, graph.sources))
@@ -383,8 +421,8 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     r"""Plan from ``start`` to ``goal``: follow the edge of highest propagated activity.
 
     From each node the plan takes the out-edge maximising
-    :math:`\gamma_{ij} a_j - e` (the term that set :math:`a_i` in eq. 3), so the
-    path realises the start's activation exactly.
+    :math:`\gamma_{ij} a_j - e \|mv_{ij}\|` (the term that set :math:`a_i` in
+    eq. 3), so the path realises the start's activation exactly.
 
     Parameters
     ----------
@@ -415,7 +453,7 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     next_edge, next_node = field.walk
     nodes, edges = [start], []
     i = start
-    # Invariant: a strictly increases along the path (gamma_ij a_j - e = a_i <= ... < 1),
+    # Invariant: a strictly increases along the path (a_i = gamma_ij a_j - e ||mv_ij|| < a_j),
     # so the walk visits no node twice and ends at the goal within N hops.
     while i != goal:
         k = next_edge[i]
