@@ -1,12 +1,34 @@
-"""RFC 9457 problem details: one exception type, and handlers that turn every error into one."""
+"""RFC 9457 problem details: the one table of how each exception is answered, and handlers."""
 
 import logging
-from typing import Any
+from typing import Any, NamedTuple
 
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from service.exceptions import (
+    BodyTooLarge,
+    DatabaseUnavailable,
+    DimensionMismatch,
+    InvalidConstraints,
+    InvalidContentLength,
+    InvalidObservation,
+    InvalidParams,
+    InvalidRequest,
+    InvalidSnapshot,
+    MalformedJson,
+    MapEmpty,
+    MapNotFound,
+    NotTwoDimensional,
+    StepsMismatch,
+    TooManyNodes,
+    TooManyObservations,
+    UnknownNode,
+    UnsupportedMediaType,
+)
+from tgng.exceptions import NoPath
 
 logger = logging.getLogger(__name__)
 
@@ -25,18 +47,61 @@ _CODES_BY_STATUS = {
 }
 
 
-class ProblemError(Exception):
-    """An error the client caused (or can act on), answered as ``application/problem+json``."""
+class Problem(NamedTuple):
+    """How an exception is answered: status, stable ``code``, title and extra members."""
 
-    def __init__(
-        self, status_code: int, code: str, detail: str, *, title: str | None = None, **extra: Any
-    ) -> None:
-        super().__init__(detail)
-        self.status_code = status_code
-        self.code = code
-        self.detail = detail
-        self.title = title or code.replace("_", " ").capitalize()
-        self.extra = extra
+    status: int
+    code: str
+    title: str
+    members: tuple[str, ...] = ()
+
+
+# Every exception answered as a problem, with its status, code, title and the attributes that
+# become extra members (in this order; a member that is None is left out). A subclass of a
+# listed class is answered as that class.
+PROBLEMS: dict[type[Exception], Problem] = {
+    MalformedJson: Problem(400, "malformed_json", "Malformed json", ("line", "index")),
+    InvalidContentLength: Problem(400, "bad_request", "Bad request"),
+    MapNotFound: Problem(404, "map_not_found", "Map not found", ("map_id",)),
+    StepsMismatch: Problem(409, "steps_mismatch", "Steps mismatch", ("current_steps", "version")),
+    MapEmpty: Problem(409, "map_empty", "Map empty", ("version",)),
+    BodyTooLarge: Problem(413, "body_too_large", "Body too large", ("limit",)),
+    TooManyObservations: Problem(
+        413, "too_many_observations", "Too many observations", ("limit",)
+    ),
+    TooManyNodes: Problem(413, "too_many_nodes", "Too many nodes", ("limit",)),
+    UnsupportedMediaType: Problem(415, "unsupported_media_type", "Unsupported media type"),
+    InvalidRequest: Problem(422, "invalid_request", "Invalid request"),
+    InvalidObservation: Problem(
+        422, "invalid_observation", "Invalid observation", ("line", "index")
+    ),
+    InvalidParams: Problem(422, "invalid_params", "Invalid params"),
+    InvalidSnapshot: Problem(422, "invalid_snapshot", "Invalid snapshot"),
+    UnknownNode: Problem(422, "unknown_node", "Unknown node", ("node",)),
+    DimensionMismatch: Problem(422, "dimension_mismatch", "Dimension mismatch"),
+    InvalidConstraints: Problem(422, "invalid_constraints", "Invalid constraints"),
+    NoPath: Problem(422, "unreachable", "Unreachable", ("reason",)),
+    NotTwoDimensional: Problem(422, "not_two_dimensional", "Not two dimensional"),
+    DatabaseUnavailable: Problem(503, "database_unavailable", "Database unavailable"),
+}
+
+
+def problem_of(exc: Exception) -> Problem | None:
+    """The entry of :data:`PROBLEMS` for ``exc`` (its nearest listed class), if any."""
+    for cls in type(exc).__mro__:
+        problem = PROBLEMS.get(cls)
+        if problem is not None:
+            return problem
+    return None
+
+
+def render(exc: Exception) -> JSONResponse:
+    """The problem+json answer to an exception listed in :data:`PROBLEMS`."""
+    problem = problem_of(exc)
+    if problem is None:
+        raise TypeError(f"{type(exc).__name__} is not in service.errors.PROBLEMS")
+    extra = {m: v for m in problem.members if (v := getattr(exc, m, None)) is not None}
+    return problem_response(problem.status, problem.code, str(exc), title=problem.title, **extra)
 
 
 def problem_response(
@@ -68,8 +133,7 @@ def _jsonable_errors(errors: Any) -> list[dict[str, Any]]:
 
 
 async def _problem_handler(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, ProblemError)
-    return problem_response(exc.status_code, exc.code, exc.detail, title=exc.title, **exc.extra)
+    return render(exc)
 
 
 async def _validation_handler(_request: Request, exc: Exception) -> JSONResponse:
@@ -107,7 +171,8 @@ async def _unexpected_handler(_request: Request, exc: Exception) -> JSONResponse
 
 def install_error_handlers(app: FastAPI) -> None:
     """Answer every error, expected or not, as problem+json."""
-    app.add_exception_handler(ProblemError, _problem_handler)
+    for cls in PROBLEMS:
+        app.add_exception_handler(cls, _problem_handler)
     app.add_exception_handler(RequestValidationError, _validation_handler)
     app.add_exception_handler(StarletteHTTPException, _http_handler)
     app.add_exception_handler(Exception, _unexpected_handler)

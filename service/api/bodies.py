@@ -15,7 +15,7 @@ from fastapi import Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
-from service.errors import ProblemError
+from service.exceptions import UnsupportedMediaType
 
 Model = TypeVar("Model", bound=BaseModel)
 
@@ -31,11 +31,7 @@ def require_json(request: Request, what: str) -> None:
     if media != "application/json" and not (
         media.startswith("application/") and media.endswith("+json")
     ):
-        raise ProblemError(
-            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            f"send {what} as application/json",
-        )
+        raise UnsupportedMediaType(f"send {what} as application/json")
 
 
 async def read_model(request: Request, model: type[Model], what: str = "the body") -> Model:

@@ -4,7 +4,8 @@ from fastapi import status
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import problem_response
+from service.errors import render
+from service.exceptions import BodyTooLarge, InvalidContentLength
 
 
 class BodySizeLimit:
@@ -25,19 +26,10 @@ class BodySizeLimit:
             except ValueError:
                 size = -1
             if size < 0:
-                response = problem_response(
-                    status.HTTP_400_BAD_REQUEST, "bad_request", "invalid Content-Length"
-                )
-                await response(scope, receive, send)
+                await render(InvalidContentLength())(scope, receive, send)
                 return
             if size > self.max_bytes:
-                response = problem_response(
-                    status.HTTP_413_CONTENT_TOO_LARGE,
-                    "body_too_large",
-                    f"the body has {size} bytes; at most {self.max_bytes} are accepted",
-                    limit=self.max_bytes,
-                )
-                await response(scope, receive, send)
+                await render(BodyTooLarge(size, self.max_bytes))(scope, receive, send)
                 return
         received = 0
 

@@ -8,9 +8,14 @@ from typing import Any
 
 import numpy as np
 import orjson
-from fastapi import status
 
-from service.errors import ProblemError
+from service.exceptions import (
+    InvalidObservation,
+    InvalidRequest,
+    MalformedJson,
+    TooManyObservations,
+    UnsupportedMediaType,
+)
 
 NDJSON_TYPES = frozenset({"application/x-ndjson", "application/ndjson", "application/jsonl"})
 JSON_TYPES = frozenset({"application/json"})
@@ -40,23 +45,15 @@ def loads_strict(text: bytes | str) -> Any:
 
 
 def load_json(body: bytes, what: str) -> Any:
-    """Strict JSON of a whole body, or the 400 ``malformed_json`` problem naming ``what``."""
+    """Strict JSON of a whole body, or :class:`MalformedJson` naming ``what``."""
     try:
         return loads_strict(body)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise ProblemError(
-            status.HTTP_400_BAD_REQUEST, "malformed_json", f"{what} is not valid JSON: {exc}"
-        ) from exc
+        raise MalformedJson(f"{what} is not valid JSON: {exc}") from exc
 
 
-def _bad(detail: str, line: int, index: int) -> ProblemError:
-    return ProblemError(
-        status.HTTP_422_UNPROCESSABLE_CONTENT,
-        "invalid_observation",
-        f"line {line}: {detail}",
-        line=line,
-        index=index,
-    )
+def _bad(detail: str, line: int, index: int) -> InvalidObservation:
+    return InvalidObservation(detail, line, index)
 
 
 def _vector(value: Any, dim: int, what: str, line: int, index: int) -> list[float]:
@@ -88,22 +85,16 @@ def parse_stream(
     if media in JSON_TYPES:
         doc = load_json(body, "the body")
         if not isinstance(doc, dict) or not isinstance(doc.get("observations"), list):
-            raise ProblemError(
-                status.HTTP_422_UNPROCESSABLE_CONTENT,
-                "invalid_request",
-                'the body must be an object {"observations": [...], "expected_steps": N}',
+            raise InvalidRequest(
+                'the body must be an object {"observations": [...], "expected_steps": N}'
             )
         unknown = set(doc) - _BATCH_KEYS
         if unknown:
-            raise ProblemError(
-                status.HTTP_422_UNPROCESSABLE_CONTENT,
-                "invalid_request",
-                f"unknown fields: {sorted(unknown)}",
-            )
+            raise InvalidRequest(f"unknown fields: {sorted(unknown)}")
         expected_steps = doc.get("expected_steps")
         items = doc["observations"]
         if len(items) > max_observations:
-            raise too_many(len(items), max_observations)
+            raise TooManyObservations(len(items), max_observations)
         numbered = [(i + 1, obj) for i, obj in enumerate(items)]
     elif media in NDJSON_TYPES:
         numbered = []
@@ -111,29 +102,17 @@ def parse_stream(
             if not raw.strip():
                 continue
             if len(numbered) >= max_observations:
-                raise too_many(len(numbered) + 1, max_observations)
+                raise TooManyObservations(len(numbered) + 1, max_observations)
             try:
                 numbered.append((line_no, loads_strict(raw)))
             except (ValueError, UnicodeDecodeError) as exc:
-                raise ProblemError(
-                    status.HTTP_400_BAD_REQUEST,
-                    "malformed_json",
-                    f"line {line_no}: not valid JSON: {exc}",
-                    line=line_no,
-                    index=len(numbered),
-                ) from exc
+                raise MalformedJson(f"not valid JSON: {exc}", line_no, len(numbered)) from exc
     else:
-        raise ProblemError(
-            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            f"send application/json or application/x-ndjson, not {media or 'nothing'}",
+        raise UnsupportedMediaType(
+            f"send application/json or application/x-ndjson, not {media or 'nothing'}"
         )
     if expected_steps is not None and (type(expected_steps) is not int or expected_steps < 0):
-        raise ProblemError(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            "invalid_request",
-            "expected_steps must be a non-negative integer",
-        )
+        raise InvalidRequest("expected_steps must be a non-negative integer")
 
     items = [obj for _, obj in numbered]
     arrays = _fast_arrays(items, sensor_dim, motor_dim)
@@ -218,12 +197,3 @@ def _checked_arrays(
             motors[t] = _vector(motor, m, "motor", line, t)
     return sensors, motors, resets, missing
 
-
-def too_many(count: int, limit: int) -> ProblemError:
-    """The 413 for a request with more observations than allowed."""
-    return ProblemError(
-        status.HTTP_413_CONTENT_TOO_LARGE,
-        "too_many_observations",
-        f"at most {limit} observations per request (got at least {count}); split the stream",
-        limit=limit,
-    )

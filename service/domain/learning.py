@@ -4,13 +4,12 @@ import threading
 from typing import Any
 
 import numpy as np
-from fastapi import status
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.domain.ingest import ParsedStream
 from service.domain.schemas import IngestResult
 from service.domain.views import ViewCache
-from service.errors import ProblemError
+from service.exceptions import InvalidObservation, StepsMismatch
 from service.storage import store
 from service.storage.db import write_session
 from tgng.learner import TGNG
@@ -57,16 +56,6 @@ def model_from_state(state: dict[str, Any]) -> TGNG:
     return TGNG.from_state(state)
 
 
-def _conflict(row_steps: int, row_version: int, expected: int) -> ProblemError:
-    return ProblemError(
-        status.HTTP_409_CONFLICT,
-        "steps_mismatch",
-        f"expected_steps is {expected} but the map has learned {row_steps} steps",
-        current_steps=row_steps,
-        version=row_version,
-    )
-
-
 def learn(
     factory: sessionmaker[Session],
     learners: LearnerCache,
@@ -79,7 +68,7 @@ def learn(
     with write_session(factory) as session:
         row = store.lock_map(session, map_id)
         if expected_steps is not None and expected_steps != row.n_steps:
-            raise _conflict(row.n_steps, row.version, expected_steps)
+            raise StepsMismatch(expected_steps, row.n_steps, row.version)
         if len(stream) == 0:
             return IngestResult(
                 map_id=map_id,
@@ -90,13 +79,10 @@ def learn(
                 steps=row.n_steps,
             )
         if stream.motor_missing[0] and not stream.resets[0] and row.previous_input is not None:
-            raise ProblemError(
-                status.HTTP_422_UNPROCESSABLE_CONTENT,
-                "invalid_observation",
-                f"line {stream.lines[0]}: motor is required unless reset is true "
-                "(the map has a previous reading)",
-                line=stream.lines[0],
-                index=0,
+            raise InvalidObservation(
+                "motor is required unless reset is true (the map has a previous reading)",
+                stream.lines[0],
+                0,
             )
         cached = learners.take(map_id, row.version)
         if cached is None:
@@ -107,9 +93,7 @@ def learn(
         try:
             model.partial_fit(stream.sensors, stream.motors, resets=stream.resets)
         except ValueError as exc:
-            raise ProblemError(
-                status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_observation", str(exc)
-            ) from exc
+            raise InvalidObservation(str(exc)) from exc
         new_state = model.get_state()
         store.save_state(session, row, old_state, new_state)
         session.commit()

@@ -8,7 +8,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from fastapi import status
 
 from service.domain.schemas import (
     ActPublic,
@@ -22,12 +21,17 @@ from service.domain.schemas import (
     PlanRequest,
 )
 from service.domain.views import MapView
-from service.errors import ProblemError
+from service.exceptions import (
+    DimensionMismatch,
+    InvalidConstraints,
+    InvalidRequest,
+    MapEmpty,
+    UnknownNode,
+)
 from tgng.controller import control_motor
 from tgng.planner import (
     Constraints,
     GoalField,
-    NoPath,
     goal_field,
     no_path,
     parse_direction,
@@ -35,25 +39,15 @@ from tgng.planner import (
 )
 
 
-def _unprocessable(code: str, detail: str, **extra: object) -> ProblemError:
-    return ProblemError(status.HTTP_422_UNPROCESSABLE_CONTENT, code, detail, **extra)
-
-
 def _require_nodes(view: MapView) -> None:
     if view.tree is None:
-        raise ProblemError(
-            status.HTTP_409_CONFLICT,
-            "map_empty",
-            "the map has no nodes yet; post observations first",
-            version=view.version,
-        )
+        raise MapEmpty(view.version)
 
 
 def _check_dim(view: MapView, sensor: list[float], what: str) -> None:
     if len(sensor) != view.sensor_dim:
-        raise _unprocessable(
-            "dimension_mismatch",
-            f"{what} has {len(sensor)} values, the map's sensors have {view.sensor_dim}",
+        raise DimensionMismatch(
+            f"{what} has {len(sensor)} values, the map's sensors have {view.sensor_dim}"
         )
 
 
@@ -71,10 +65,9 @@ def resolve(view: MapView, places: list[tuple[Place | list[float], str]]) -> lis
     for place, what in places:
         if isinstance(place, Place) and place.node is not None:
             if place.node >= view.n_nodes:
-                raise _unprocessable(
-                    "unknown_node",
+                raise UnknownNode(
                     f"{what} node {place.node} is not in the map (0..{view.n_nodes - 1})",
-                    node=place.node,
+                    place.node,
                 )
             ids.append(place.node)
             continue
@@ -96,13 +89,11 @@ def to_constraints(view: MapView, body: ConstraintsIn) -> Constraints:
         try:
             parse_direction(key, view.motor_dim)
         except ValueError as exc:
-            raise _unprocessable("invalid_constraints", str(exc)) from exc
+            raise InvalidConstraints(str(exc)) from exc
     avoid = set()
     for node in body.avoid_nodes:
         if node >= view.n_nodes:
-            raise _unprocessable(
-                "unknown_node", f"avoid_nodes: node {node} is not in the map", node=node
-            )
+            raise UnknownNode(f"avoid_nodes: node {node} is not in the map", node)
         avoid.add(node)
     for region in body.avoid_regions:
         center = _check_sensor(view, region.center, "avoid_regions.center")
@@ -163,7 +154,7 @@ def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
     """The k nearest nodes to a reading (within ``radius`` if given), closest first."""
     _require_nodes(view)
     if body.k > max_k:
-        raise _unprocessable("invalid_request", f"k may be at most {max_k}")
+        raise InvalidRequest(f"k may be at most {max_k}")
     x = _check_sensor(view, body.sensor, "sensor")
     k = min(body.k, view.n_nodes)
     bound = math.inf if body.radius is None else body.radius
@@ -178,17 +169,10 @@ def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
     return LocateResult.model_construct(version=view.version, matches=matches)
 
 
-def _unreachable(exc: NoPath) -> ProblemError:
-    return _unprocessable("unreachable", str(exc), reason=exc.reason)
-
-
 def plan_route(q: Query) -> PlanPublic:
-    """The library's plan from start to goal under the constraints."""
+    """The library's plan from start to goal under the constraints (or its ``NoPath``)."""
     view, start, goal = q.view, q.start, q.goal
-    try:
-        p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
-    except NoPath as exc:
-        raise _unreachable(exc) from exc
+    p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
     return PlanPublic.model_construct(
         version=view.version,
         start_node=start,
@@ -210,7 +194,7 @@ def act(q: Query) -> ActPublic:
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:
-        raise _unreachable(no_path(view.graph, node, goal, constraints))
+        raise no_path(view.graph, node, goal, constraints)
     else:
         motor = control_motor(view.graph, a, node, mode=q.body.mode)
     return ActPublic.model_construct(

@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from anyio import to_thread
 from scipy.spatial import cKDTree
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
-from starlette.concurrency import run_in_threadpool
 
+from service.exceptions import MapNotFound
 from service.storage import store
 from tgng.graph import SensorimotorGraph
 
@@ -134,19 +135,19 @@ class ViewCache:
         """Run a quick database call inline (SQLite) or in the threadpool (PostgreSQL)."""
         if self.inline_io:
             return fn(*args)
-        return await run_in_threadpool(fn, *args)
+        return await to_thread.run_sync(fn, *args)
 
     async def get(self, map_id: int) -> MapView:
-        """The view of the map's newest committed version (404 if there is no such map)."""
+        """The view of the map's newest committed version (or :class:`MapNotFound`)."""
         version = await self.io(self.versions.read, map_id)
         if version is None:
             self.evict(map_id)
-            raise store.not_found(map_id)
+            raise MapNotFound(map_id)
         with self._lock:
             view = self._views.get(map_id)
         if view is not None and view.version >= version:
             return view
-        return await run_in_threadpool(self._rebuild, map_id, version)
+        return await to_thread.run_sync(self._rebuild, map_id, version)
 
     def _rebuild(self, map_id: int, version: int) -> MapView:
         """Load and install a view of at least ``version``, one rebuild per map at a time."""

@@ -6,9 +6,8 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
-from fastapi import status
 
-from service.errors import ProblemError
+from service.exceptions import InvalidSnapshot, NotTwoDimensional, TooManyNodes
 from tgng.graph import SensorimotorGraph
 
 FORMAT = "tgng-map"
@@ -53,8 +52,8 @@ def to_node_link(
     return data
 
 
-def _invalid(detail: str) -> ProblemError:
-    return ProblemError(status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_snapshot", detail)
+def _invalid(detail: str) -> InvalidSnapshot:
+    return InvalidSnapshot(detail)
 
 
 def _array(value: Any, shape: tuple[int, ...], what: str, dtype: Any = np.float64) -> np.ndarray:
@@ -96,12 +95,7 @@ def from_node_link(data: Any, *, max_nodes: int) -> tuple[str, int, int, dict[st
     if not isinstance(nodes, list):
         raise _invalid("nodes must be a list")
     if len(nodes) > max_nodes:
-        raise ProblemError(
-            status.HTTP_413_CONTENT_TOO_LARGE,
-            "too_many_nodes",
-            f"at most {max_nodes} nodes per imported map",
-            limit=max_nodes,
-        )
+        raise TooManyNodes(max_nodes)
     if any(not isinstance(n, dict) or n.get("id") != i for i, n in enumerate(nodes)):
         raise _invalid("nodes must be objects with ids 0, 1, ... in order")
     n = len(nodes)
@@ -164,11 +158,7 @@ def to_geojson(name: str, state: dict[str, Any]) -> dict[str, Any]:
     """GeoJSON of a map with 2-D prototypes: nodes as points, traversable edges as lines."""
     sg = SensorimotorGraph.from_state(state)
     if sg.nodes.shape[1] != 2:
-        raise ProblemError(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            "not_two_dimensional",
-            f"geojson needs 2-D prototypes; this map's are {sg.nodes.shape[1]}-D",
-        )
+        raise NotTwoDimensional(int(sg.nodes.shape[1]))
     features: list[dict[str, Any]] = [
         {
             "type": "Feature",

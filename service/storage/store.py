@@ -8,11 +8,10 @@ import threading
 from typing import Any
 
 import numpy as np
-from fastapi import status
 from sqlalchemy import Connection, Engine, delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.errors import ProblemError
+from service.exceptions import MapNotFound
 from service.storage.models import Edge, Map, Node, utcnow
 
 F8 = np.dtype("<f8")
@@ -49,28 +48,21 @@ def from_blob(blob: bytes) -> np.ndarray:
     return np.frombuffer(blob, dtype=F8).astype(np.float64)
 
 
-def not_found(map_id: int) -> ProblemError:
-    """The 404 for an unknown map id."""
-    return ProblemError(
-        status.HTTP_404_NOT_FOUND, "map_not_found", f"no map with id {map_id}", map_id=map_id
-    )
-
-
 def get_map(session: Session, map_id: int) -> Map:
-    """The map row, or 404."""
+    """The map row, or :class:`MapNotFound`."""
     row = session.get(Map, map_id)
     if row is None:
-        raise not_found(map_id)
+        raise MapNotFound(map_id)
     return row
 
 
 def lock_map(session: Session, map_id: int) -> Map:
     """The map row, locked for this transaction (FOR UPDATE on PostgreSQL; SQLite holds its write
-    lock from BEGIN IMMEDIATE), re-read from the database; or 404."""
+    lock from BEGIN IMMEDIATE), re-read from the database; or :class:`MapNotFound`."""
     stmt = select(Map).where(Map.id == map_id).with_for_update()
     row = session.execute(stmt, execution_options={"populate_existing": True}).scalar_one_or_none()
     if row is None:
-        raise not_found(map_id)
+        raise MapNotFound(map_id)
     return row
 
 
@@ -219,7 +211,7 @@ def create_map(
 
 
 def delete_map(session: Session, map_id: int) -> None:
-    """Remove a map with its nodes and edges, or 404."""
+    """Remove a map with its nodes and edges, or raise MapNotFound."""
     row = get_map(session, map_id)
     session.execute(delete(Node).where(Node.map_id == map_id))
     session.execute(delete(Edge).where(Edge.map_id == map_id))
@@ -425,7 +417,7 @@ def save_state(
 
 def read_map_state(factory: sessionmaker[Session], map_id: int) -> tuple[Map, dict[str, Any]]:
     """The map row and its learner state, read in one snapshot-isolated transaction (so they are
-    of the same version even while a writer commits); or 404."""
+    of the same version even while a writer commits); or raise MapNotFound."""
     with factory() as session:
         if session.get_bind().dialect.name == "postgresql":
             session.connection(execution_options={"isolation_level": "REPEATABLE READ"})

@@ -3,12 +3,12 @@
 import platform
 from importlib import metadata
 
-from fastapi import APIRouter, Request, status
+from fastapi import APIRouter, Request
 
 import service
 from service.api.deps import SessionDep
 from service.domain.schemas import HealthPublic, StatusPublic
-from service.errors import ProblemError
+from service.exceptions import DatabaseUnavailable
 from service.storage import db, store
 
 router = APIRouter(tags=["health"])
@@ -20,10 +20,8 @@ async def health(request: Request) -> HealthPublic:
     try:
         await request.app.state.views.io(store.ping, request.app.state.reader)
     except Exception as exc:  # any failure to reach the database (driver errors included)
-        raise ProblemError(
-            status.HTTP_503_SERVICE_UNAVAILABLE,
-            "database_unavailable",
-            f"the database is not reachable: {type(exc).__name__}",
+        raise DatabaseUnavailable(
+            f"the database is not reachable: {type(exc).__name__}"
         ) from exc
     return HealthPublic(status="ok", database="ok")
 

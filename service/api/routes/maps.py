@@ -7,7 +7,7 @@ from fastapi import APIRouter, Response, status
 from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, ViewsDep
 from service.domain.params import check_params
 from service.domain.schemas import MapCreate, MapPublic, MapsPublic
-from service.errors import ProblemError
+from service.exceptions import InvalidParams
 from service.storage import store
 from service.storage.models import Map
 
@@ -43,9 +43,7 @@ def create_map(body: MapCreate, session: SessionDep, response: Response) -> MapP
     try:
         check_params(params, body.sensor_dim, body.motor_dim)
     except ValueError as exc:
-        raise ProblemError(
-            status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_params", str(exc)
-        ) from exc
+        raise InvalidParams(str(exc)) from exc
     row = store.create_map(
         session,
         name=body.name,

@@ -10,7 +10,7 @@ from service.api.deps import MapId, SettingsDep
 from service.domain.ingest import parse_stream
 from service.domain.learning import learn
 from service.domain.schemas import IngestResult, Observation, ObservationBatch
-from service.errors import ProblemError
+from service.exceptions import InvalidRequest
 from service.storage import store
 
 router = APIRouter(prefix="/v1/maps", tags=["observations"])
@@ -83,11 +83,7 @@ async def ingest_observations(
         and stream.expected_steps is not None
         and expected_steps != stream.expected_steps
     ):
-        raise ProblemError(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            "invalid_request",
-            "expected_steps in the query and in the body differ",
-        )
+        raise InvalidRequest("expected_steps in the query and in the body differ")
     expected = stream.expected_steps if stream.expected_steps is not None else expected_steps
     return await run_in_threadpool(
         learn, factory, app.state.learners, app.state.views, map_id, stream, expected

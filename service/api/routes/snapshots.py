@@ -16,7 +16,7 @@ from service.domain.ingest import load_json
 from service.domain.learning import model_from_state
 from service.domain.params import TGNGParams
 from service.domain.schemas import MapPublic
-from service.errors import ProblemError
+from service.exceptions import InvalidSnapshot
 from service.storage import export, store
 
 router = APIRouter(prefix="/v1/maps", tags=["snapshots"])
@@ -96,9 +96,7 @@ async def import_map(request: Request, session: SessionDep, settings: SettingsDe
             TGNGParams.model_validate(state["params"])
             model_from_state(state).partial_fit(np.zeros((0, d)), np.zeros((0, m)))
         except (ValueError, TypeError, KeyError) as exc:
-            raise ProblemError(
-                status.HTTP_422_UNPROCESSABLE_CONTENT, "invalid_snapshot", str(exc)
-            ) from exc
+            raise InvalidSnapshot(str(exc)) from exc
         row = store.create_map(
             session,
             name=name,

@@ -1,0 +1,143 @@
+"""The service's domain errors: plain exceptions (no HTTP), answered by service.errors.
+
+Every one derives from :class:`ServiceError`, itself a :class:`tgng.exceptions.TGNGError`, so
+one ``except TGNGError`` tells a domain error from a bug. The message is the problem's
+``detail``; the attributes that :data:`service.errors.PROBLEMS` names are its extra members.
+The domain and storage raise these; only :mod:`service.errors` knows their status codes.
+"""
+
+from tgng.exceptions import TGNGError
+
+
+class ServiceError(TGNGError):
+    """Base class of every error the service raises on purpose."""
+
+
+def _at(line: int | None, detail: str) -> str:
+    """``detail`` prefixed with the line it is about, if any."""
+    return detail if line is None else f"line {line}: {detail}"
+
+
+class MapNotFound(ServiceError):
+    """No map has this id."""
+
+    def __init__(self, map_id: int) -> None:
+        super().__init__(f"no map with id {map_id}")
+        self.map_id = map_id
+
+
+class StepsMismatch(ServiceError):
+    """``expected_steps`` differs from the map's step count."""
+
+    def __init__(self, expected: int, current_steps: int, version: int) -> None:
+        super().__init__(
+            f"expected_steps is {expected} but the map has learned {current_steps} steps"
+        )
+        self.expected = expected
+        self.current_steps = current_steps
+        self.version = version
+
+
+class InvalidRequest(ServiceError):
+    """A request the schema alone cannot reject (a shape, a limit, two fields that disagree)."""
+
+
+class InvalidObservation(ServiceError):
+    """A bad observation, at ``line`` (an NDJSON line or a 1-based array position), ``index``."""
+
+    def __init__(self, detail: str, line: int | None = None, index: int | None = None) -> None:
+        super().__init__(_at(line, detail))
+        self.line = line
+        self.index = index
+
+
+class MalformedJson(ServiceError):
+    """A body (or an NDJSON line, then ``line`` and ``index``) that is not strict JSON."""
+
+    def __init__(self, detail: str, line: int | None = None, index: int | None = None) -> None:
+        super().__init__(_at(line, detail))
+        self.line = line
+        self.index = index
+
+
+class TooManyObservations(ServiceError):
+    """More observations in one request than ``limit``."""
+
+    def __init__(self, count: int, limit: int) -> None:
+        super().__init__(
+            f"at most {limit} observations per request (got at least {count}); split the stream"
+        )
+        self.count = count
+        self.limit = limit
+
+
+class UnsupportedMediaType(ServiceError):
+    """A body of a media type the call does not take."""
+
+
+class InvalidSnapshot(ServiceError):
+    """An imported snapshot that is not a consistent map."""
+
+
+class TooManyNodes(ServiceError):
+    """An imported snapshot with more nodes than ``limit``."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"at most {limit} nodes per imported map")
+        self.limit = limit
+
+
+class MapEmpty(ServiceError):
+    """Locate, plan or act on a map (at ``version``) without nodes."""
+
+    def __init__(self, version: int) -> None:
+        super().__init__("the map has no nodes yet; post observations first")
+        self.version = version
+
+
+class UnknownNode(ServiceError):
+    """A node id that is not in the map."""
+
+    def __init__(self, detail: str, node: int) -> None:
+        super().__init__(detail)
+        self.node = node
+
+
+class DimensionMismatch(ServiceError):
+    """A vector whose length is not the map's dimension."""
+
+
+class InvalidConstraints(ServiceError):
+    """Constraints the planner cannot take (a direction beyond the motor dimensions)."""
+
+
+class InvalidParams(ServiceError):
+    """TGNG parameters the learner rejects."""
+
+
+class NotTwoDimensional(ServiceError):
+    """GeoJSON of a map whose prototypes are not 2-D."""
+
+    def __init__(self, dims: int) -> None:
+        super().__init__(f"geojson needs 2-D prototypes; this map's are {dims}-D")
+        self.dims = dims
+
+
+class DatabaseUnavailable(ServiceError):
+    """The database does not answer."""
+
+
+class BodyTooLarge(ServiceError):
+    """A request whose Content-Length is above ``limit`` bytes."""
+
+    def __init__(self, size: int, limit: int) -> None:
+        super().__init__(f"the body has {size} bytes; at most {limit} are accepted")
+        self.size = size
+        self.limit = limit
+
+
+class InvalidContentLength(ServiceError):
+    """A Content-Length header that is not a non-negative integer."""
+
+    def __init__(self) -> None:
+        super().__init__("invalid Content-Length")
