@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from tgng.world import _kernels
@@ -18,6 +19,7 @@ __all__ = [
     "DISTANCE_SCALE",
     "MazeEnv",
     "Trajectory",
+    "clip_motor",
     "explore",
 ]
 
@@ -29,6 +31,24 @@ STEP_LENGTH = 0.5
 P_TURN = 0.2
 #: Distance-sensor units per block: a ray reading of 10 is one block.
 DISTANCE_SCALE = 10.0
+
+
+@numba.njit(cache=True)
+def clip_motor(motor: np.ndarray, max_step: float) -> float:
+    """Shorten ``motor`` in place to at most ``max_step`` (Euclidean); return its length.
+
+    The world's step limit, in one place: :meth:`MazeEnv.step` and the compiled
+    closed loop of :mod:`tgng.evaluation` both call it.
+    """
+    s = 0.0
+    for k in range(motor.shape[0]):
+        s += motor[k] * motor[k]
+    norm = math.sqrt(s)
+    if norm > max_step:
+        for k in range(motor.shape[0]):
+            motor[k] *= max_step / norm
+        return max_step
+    return norm
 
 
 def _sensor_code(sensor: str) -> int:
@@ -139,12 +159,10 @@ class MazeEnv:
         """Move by ``motor``; returns ``(obs, reward, terminated, truncated, info)``."""
         if not math.isfinite(self._pos[0]):
             raise RuntimeError("call reset() before step()")
-        motor = np.asarray(motor, dtype=float)
+        motor = np.array(motor, dtype=float)  # a copy: clip_motor shortens it in place
         if motor.shape != (2,) or not np.all(np.isfinite(motor)):
             raise ValueError(f"motor must be 2 finite numbers, got {motor!r}")
-        norm = math.hypot(motor[0], motor[1])
-        if norm > self.max_step:
-            motor = motor * (self.max_step / norm)
+        clip_motor(motor, self.max_step)
         new = np.empty(2)
         teleported = _kernels.move(self.maze.grid, self.maze.exits, self._pos, motor, new)
         self._pos = new
