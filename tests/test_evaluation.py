@@ -1,15 +1,18 @@
 """The evaluation protocol end to end on small budgets, and the tgng evaluate command."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from tgng.cli import main
-from tgng.evaluation import run_seed, score_map, summarize
+from tgng.controller import Controller
+from tgng.evaluation import run_episode, run_seed, score_map, summarize
 from tgng.learner import TGNG
-from tgng.planner import Constraints
-from tgng.world import explore
+from tgng.planner import Constraints, goal_field
+from tgng.world import MazeEnv, explore
+from tgng.world.env import clip_motor
 
 
 def test_small_end_to_end_learning_reaches_most_goals():
@@ -19,6 +22,84 @@ def test_small_end_to_end_learning_reaches_most_goals():
     assert result.score.pairs == 72
     assert result.score.success >= 60
     assert 0.9 < result.score.path_ratio < 1.5
+
+
+@pytest.fixture(scope="module")
+def teleport_map():
+    traj = explore("teleport", 30_000, seed=3)
+    return TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
+
+
+def python_closed_loop(graph, env, start, ctl, max_steps):
+    """Controller + MazeEnv, as in the Controller's docstring, recording every step."""
+    obs, _ = env.reset(options={"position": start})
+    nodes, motors, positions = [], [], []
+    for t in range(max_steps + 1):
+        node, motor = ctl.act(obs)
+        nodes.append(node)
+        positions.append(env.position)
+        if node == ctl.goal:
+            return True, nodes, motors, positions
+        # the compiled loop also gives up at a node without out-edges, where the
+        # controller's zero motor would stand still until max_steps
+        if t == max_steps or graph.indptr[node] == graph.indptr[node + 1]:
+            break
+        motors.append(motor)
+        obs, *_ = env.step(motor)
+    return False, nodes, motors, positions
+
+
+@pytest.mark.parametrize("max_step", [0.5, 0.3])
+@pytest.mark.parametrize("mode", ["weighted", "best"])
+def test_compiled_closed_loop_is_the_controller_driving_the_maze_env(teleport_map, mode,
+                                                                     max_step):
+    """The compiled run of score_map equals Controller + MazeEnv step for step.
+
+    Same active nodes, motors and positions, exactly. Without noise: the compiled
+    loop draws sensor noise from score_map's generator and MazeEnv from its own, so
+    noisy runs differ by design. A max_step of 0.3 makes clip_motor shorten the
+    learned motors (of length up to the explorer's 0.5).
+    """
+    g = teleport_map
+    env = MazeEnv("teleport", max_step=max_step)
+    locations = env.maze.evaluation_locations()
+    nodes = [g.nearest(env.observe(loc)) for loc in locations]
+    outcomes, clipped = [], 0
+    # start and goal location, constraints, step limit (6 -> 4 takes some 50 steps)
+    for s, t, constraints, max_steps in [
+            (0, 8, None, 300), (8, 0, None, 300), (2, 6, None, 300), (6, 4, None, 300),
+            (4, 1, None, 300), (3, 5, Constraints({"+x": 0.5}), 300), (6, 4, None, 20)]:
+        goal = nodes[t]
+        ctl = Controller(g, goal, constraints, mode=mode)
+        activation = goal_field(g, goal, constraints).activation  # as score_map does
+        assert np.array_equal(activation, ctl.activation)
+        run = run_episode(g, "teleport", locations[s], goal, activation, mode=mode,
+                          max_steps=max_steps, max_step=max_step, record=True)
+        ok, want_nodes, want_motors, want_positions = python_closed_loop(
+            g, env, locations[s], ctl, max_steps)
+        assert run.success == ok and run.steps == len(want_motors)
+        assert run.nodes.tolist() == want_nodes
+        assert np.array_equal(run.motors, np.array(want_motors).reshape(-1, 2))
+        assert np.array_equal(run.positions, np.array(want_positions))
+        # the walked figures are those of the executed, clipped motors
+        length = plus_x = l1 = 0.0
+        for motor in want_motors:
+            executed = motor.copy()
+            length += clip_motor(executed, max_step)
+            plus_x += max(executed[0], 0.0)
+            l1 += abs(executed[0]) + abs(executed[1])
+            clipped += np.linalg.norm(motor) > max_step
+        assert (run.length, run.plus_x, run.l1) == (length, plus_x, l1)
+        # a recorded run is the same run as an unrecorded one
+        assert run_episode(g, "teleport", locations[s], goal, activation, mode=mode,
+                           max_steps=max_steps, max_step=max_step) == dataclasses.replace(
+            run, nodes=None, motors=None, positions=None)
+        outcomes.append(ok)
+    assert any(outcomes) and not all(outcomes)  # runs reach goals, and run out of steps
+    with pytest.raises(ValueError, match="mode"):
+        run_episode(g, "teleport", locations[0], nodes[8], activation, mode="fast")
+    if max_step < 0.5:
+        assert clipped > 0
 
 
 def test_checkpoints_continue_one_map():

@@ -4,7 +4,8 @@ Nine locations (left-most, centre and right-most free blocks of the top, centre
 and bottom free rows) give 9 x 8 = 72 ordered start-goal pairs. The start and
 goal nodes are the nodes nearest to the noiseless reading at each location. For
 each pair, goal activity is propagated (eq. 3) and the robot, placed at the
-start location, moves in closed loop (:mod:`tgng.controller`) until its active
+start location, moves in closed loop (:mod:`tgng.controller` driving
+:class:`~tgng.world.MazeEnv`, compiled in :func:`run_episode`) until its active
 node is the goal node (success) or ``max_steps`` have passed.
 """
 
@@ -25,10 +26,18 @@ from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import GAMMA, Constraints, NoPath, goal_field, plan
 from tgng.world import _kernels
-from tgng.world.env import DISTANCE_SCALE, STEP_LENGTH, _as_maze, _sensor_code, explore
+from tgng.world.env import (
+    DISTANCE_SCALE,
+    STEP_LENGTH,
+    _as_maze,
+    _sensor_code,
+    clip_motor,
+    explore,
+)
 from tgng.world.maze import Maze
 
-__all__ = ["MAX_STEPS", "MapScore", "SeedResult", "score_map", "run_seed", "evaluate", "summarize"]
+__all__ = ["MAX_STEPS", "Episode", "MapScore", "SeedResult", "run_episode", "score_map",
+           "run_seed", "evaluate", "summarize"]
 
 #: Default step limit of one closed-loop run (about 7 times the longest optimal
 #: path of the shipped mazes at the default step length).
@@ -37,13 +46,27 @@ MAX_STEPS = 1000
 
 @numba.njit(cache=True)
 def _run_episode(grid, exits, start, sensor, scale, noise, rng, nodes, indptr, indices, motor,
-                 activation, goal, weighted, max_steps, max_step):
-    """One closed-loop run; returns (success, steps, walked length, +x walked, L1 walked)."""
+                 activation, goal, weighted, max_steps, max_step, trace_nodes, trace_motors,
+                 trace_positions):
+    """One closed-loop run; returns (success, moves, walked length, +x walked, L1 walked).
+
+    Compiled :class:`~tgng.controller.Controller` plus :class:`~tgng.world.MazeEnv`
+    (``tests/test_evaluation.py`` pins the two together): each step reads the sensor
+    at the position, makes the nearest node active, stops there if it is the goal,
+    else takes the controller's motor (``motor_kernel``), shortens it to ``max_step``
+    (``clip_motor``) and moves. A run also stops, failed, at ``max_steps`` moves or at
+    a node without out-edges. If ``trace_nodes`` is not empty (length
+    ``max_steps + 1``), row t of ``trace_nodes``, ``trace_positions`` and
+    ``trace_motors`` gets step t's active node, position (where the reading was
+    taken) and motor (as the controller chose it, before clipping).
+    """
+    record = trace_nodes.shape[0] > 0
     pos = start.copy()
     new = np.empty(2)
     d = nodes.shape[1]
     x = np.empty(d)
-    mv = np.empty(motor.shape[1])
+    m = motor.shape[1]
+    mv = np.empty(m)
     length = 0.0
     plus_x = 0.0
     l1 = 0.0
@@ -54,23 +77,106 @@ def _run_episode(grid, exits, start, sensor, scale, noise, rng, nodes, indptr, i
             for k in range(d):
                 x[k] += noise * rng.standard_normal()
         node, _ = nearest(nodes, n, x)
+        if record:
+            trace_nodes[t] = node
+            trace_positions[t, 0] = pos[0]
+            trace_positions[t, 1] = pos[1]
         if node == goal:
             return True, t, length, plus_x, l1
         if t == max_steps or not motor_kernel(indptr, indices, motor, activation, node,
                                               weighted, mv):
-            break
-        norm = math.sqrt(mv[0] * mv[0] + mv[1] * mv[1])
-        if norm > max_step:
-            mv[0] *= max_step / norm
-            mv[1] *= max_step / norm
-            norm = max_step
+            return False, t, length, plus_x, l1
+        if record:
+            for k in range(m):
+                trace_motors[t, k] = mv[k]
+        norm = clip_motor(mv, max_step)
         _kernels.move(grid, exits, pos, mv, new)
         pos[0] = new[0]
         pos[1] = new[1]
         length += norm
         plus_x += max(mv[0], 0.0)
         l1 += abs(mv[0]) + abs(mv[1])
-    return False, max_steps, length, plus_x, l1
+    return False, max_steps, length, plus_x, l1  # pragma: no cover - the loop returns
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One closed-loop run from a start position toward a goal node.
+
+    Attributes
+    ----------
+    success : bool
+        The active node became the goal node within ``max_steps`` moves.
+    steps : int
+        Moves made.
+    length : float
+        Walked length, the sum of the executed (clipped) motor vectors' norms, blocks.
+    plus_x, l1 : float
+        Walked movement in +x, and in L1 norm.
+    nodes : ndarray of int64, shape (steps + 1,), or None
+        The active node at each step (recorded runs only, as the next two).
+    motors : ndarray, shape (steps, m), or None
+        The motor vector the controller chose at each step, before clipping.
+    positions : ndarray, shape (steps + 1, 2), or None
+        The true position at each step's reading, the start first.
+    """
+
+    success: bool
+    steps: int
+    length: float
+    plus_x: float
+    l1: float
+    nodes: np.ndarray | None = None
+    motors: np.ndarray | None = None
+    positions: np.ndarray | None = None
+
+
+def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[float] | np.ndarray,
+                goal: int, activation: np.ndarray, *, sensor: str = "xy", mode: str = "weighted",
+                noise: float = 0.0, rng: np.random.Generator | None = None,
+                max_steps: int = MAX_STEPS, max_step: float = STEP_LENGTH,
+                distance_scale: float = DISTANCE_SCALE, record: bool = False) -> Episode:
+    """Drive from position ``start`` toward ``goal`` in closed loop (compiled).
+
+    Step for step what :class:`~tgng.controller.Controller` (``mode``, goal
+    ``activation``) driving a :class:`~tgng.world.MazeEnv` (``sensor``,
+    ``max_step``) does, until the active node is ``goal`` or ``max_steps`` moves
+    have passed.
+
+    Parameters
+    ----------
+    start : array-like, shape (2,)
+        Start position, blocks.
+    activation : ndarray, shape (N,)
+        Goal activation, e.g. ``goal_field(graph, goal).activation``.
+    noise : float
+        Sensor noise (sensor units), drawn from ``rng`` (not MazeEnv's generator).
+    record : bool
+        Also return the active nodes, motors and positions of every step.
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is not one of :data:`tgng.controller.MODES`.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    maze = _as_maze(maze)
+    m = graph.motor.shape[1]
+    size = int(max_steps) + 1 if record else 0
+    trace_nodes = np.zeros(size, dtype=np.int64)
+    trace_motors = np.zeros((size, m))
+    trace_positions = np.zeros((size, 2))
+    ok, steps, length, plus_x, l1 = _run_episode(
+        maze.grid, maze.exits, np.asarray(start, dtype=float), _sensor_code(sensor),
+        float(distance_scale), float(noise), np.random.default_rng() if rng is None else rng,
+        graph.nodes, graph.indptr, graph.indices, graph.motor,
+        np.asarray(activation, dtype=float), int(goal), mode == "weighted", int(max_steps),
+        float(max_step), trace_nodes, trace_motors, trace_positions)
+    if not record:
+        return Episode(bool(ok), int(steps), length, plus_x, l1)
+    return Episode(bool(ok), int(steps), length, plus_x, l1, nodes=trace_nodes[:steps + 1],
+                   motors=trace_motors[:steps], positions=trace_positions[:steps + 1])
 
 
 @dataclass
@@ -154,17 +260,17 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
             with contextlib.suppress(NoPath):  # the planned length counts planned pairs
                 planned.append(plan(graph, start, goal, constraints, gamma=gamma,
                                     field=field).length)
-            ok, _, length, px, pl1 = _run_episode(
-                maze.grid, maze.exits, locations[s], code, distance_scale, float(noise), rng,
-                graph.nodes, graph.indptr, graph.indices, graph.motor, field.activation, goal,
-                mode == "weighted", int(max_steps), float(max_step))
-            plus_x += px
-            l1 += pl1
-            if ok:
+            run = run_episode(graph, maze, locations[s], goal, field.activation,
+                              sensor=sensor, mode=mode, noise=noise, rng=rng,
+                              max_steps=max_steps, max_step=max_step,
+                              distance_scale=distance_scale)
+            plus_x += run.plus_x
+            l1 += run.l1
+            if run.success:
                 success += 1
-                walked.append(length)
+                walked.append(run.length)
                 opt = optimal[s][maze.block_of(*locations[g])]
-                ratios.append(length / opt)
+                ratios.append(run.length / opt)
     return MapScore(
         success=success,
         pairs=pairs,
