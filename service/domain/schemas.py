@@ -137,7 +137,12 @@ class ConstraintsIn(_Body):
     )
     avoid_nodes: list[NodeId] = Field(default_factory=list)
     avoid_regions: list[Region] = Field(default_factory=list)
-    effort: Finite = Field(0.0, ge=0, description="Cost per unit of motor-vector norm.")
+    effort: Finite = Field(
+        0.0,
+        ge=0,
+        description="Cost per unit of motor-vector norm: traversing an edge with motor "
+        "vector mv costs effort * |mv| (Euclidean norm) of the goal activation.",
+    )
 
 
 Gamma = Annotated[Finite, Field(gt=0, lt=1, description="Discount of the goal activation.")]
