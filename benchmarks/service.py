@@ -321,7 +321,7 @@ def main() -> int:
         # --- the plan/act map: learned with the library, created by import
         tr = explore(maze, args.steps, seed=2)
         model = TGNG().partial_fit(tr.sensors, tr.motors, resets=tr.resets)
-        snap = json.dumps(to_node_link("teleport-1M", 2, 2, model.get_state())).encode()
+        snap = json.dumps(to_node_link("teleport-1M", model.get_state())).encode()
         status, out = request(port, "POST", "/v1/maps/import", snap)
         if status != 201:
             raise RuntimeError(f"import failed: {status} {out[:300]!r}")

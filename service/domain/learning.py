@@ -1,7 +1,6 @@
 """Learning a stream into a map in one transaction: lock, check, partial_fit, write, commit."""
 
 import threading
-from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
@@ -12,6 +11,7 @@ from service.domain.views import ViewCache
 from service.exceptions import InvalidObservation, StepsMismatch
 from service.storage import store
 from service.storage.db import write_session
+from tgng.exceptions import InvalidInput, InvalidState
 from tgng.learner import TGNG
 
 
@@ -20,23 +20,23 @@ class LearnerCache:
     holds that version (so an ingest need not reload the map's rows)."""
 
     def __init__(self) -> None:
-        self._items: dict[int, tuple[int, TGNG, dict[str, Any]]] = {}
+        self._items: dict[int, tuple[int, TGNG]] = {}
         self._lock = threading.Lock()
 
-    def take(self, map_id: int, version: int) -> tuple[TGNG, dict[str, Any]] | None:
+    def take(self, map_id: int, version: int) -> TGNG | None:
         """Remove and return the learner of ``version``, if held; a stale one is dropped."""
         with self._lock:
             item = self._items.pop(map_id, None)
         if item is None or item[0] != version:
             return None
-        return item[1], item[2]
+        return item[1]
 
-    def put(self, map_id: int, version: int, model: TGNG, state: dict[str, Any]) -> None:
+    def put(self, map_id: int, version: int, model: TGNG) -> None:
         """Hold the learner of a committed version."""
         with self._lock:
             held = self._items.get(map_id)
             if held is None or held[0] < version:
-                self._items[map_id] = (version, model, state)
+                self._items[map_id] = (version, model)
 
     def drop(self, map_id: int) -> None:
         """Forget a map."""
@@ -49,13 +49,6 @@ def warm_up() -> None:
     TGNG().partial_fit(np.zeros((2, 2)), np.zeros((2, 2)))
 
 
-def model_from_state(state: dict[str, Any]) -> TGNG:
-    """A learner that continues ``state`` exactly (a fresh one for a map with no nodes)."""
-    if len(state["nodes"]) == 0:
-        return TGNG(**state["params"])
-    return TGNG.from_state(state)
-
-
 def learn(
     factory: sessionmaker[Session],
     learners: LearnerCache,
@@ -64,7 +57,11 @@ def learn(
     stream: ParsedStream,
     expected_steps: int | None,
 ) -> IngestResult:
-    """Learn the whole stream and commit it as one new version, or change nothing."""
+    """Learn the whole stream and commit it as one new version, or change nothing.
+
+    The new state is validated (:meth:`tgng.state.TGNGState.validate`) before anything is
+    written, and only the rows the learner reports changed are written.
+    """
     with write_session(factory) as session:
         row = store.lock_map(session, map_id)
         if expected_steps is not None and expected_steps != row.n_steps:
@@ -78,24 +75,21 @@ def learn(
                 edges=row.n_edges,
                 steps=row.n_steps,
             )
-        if stream.motor_missing[0] and not stream.resets[0] and row.previous_input is not None:
+        if stream.motor_missing[0] and not stream.resets[0] and row.n_nodes:
             raise InvalidObservation(
                 "motor is required unless reset is true (the map has a previous reading)",
                 stream.lines[0],
                 0,
             )
-        cached = learners.take(map_id, row.version)
-        if cached is None:
-            old_state = store.load_state(session, row)
-            model = model_from_state(old_state)
-        else:
-            model, old_state = cached
+        model = learners.take(map_id, row.version)
+        if model is None:
+            model = TGNG.from_state(store.load_state(session, row))
         try:
             model.partial_fit(stream.sensors, stream.motors, resets=stream.resets)
-        except ValueError as exc:
+            state = model.get_state().validate()
+        except (InvalidInput, InvalidState) as exc:
             raise InvalidObservation(str(exc)) from exc
-        new_state = model.get_state()
-        store.save_state(session, row, old_state, new_state)
+        store.write_changes(session, row, state, model.take_changes())
         session.commit()
         result = IngestResult(
             map_id=map_id,
@@ -105,7 +99,6 @@ def learn(
             edges=row.n_edges,
             steps=row.n_steps,
         )
-        sensor_dim, motor_dim = row.sensor_dim, row.motor_dim
-    learners.put(map_id, result.version, model, new_state)
-    views.publish(map_id, result.version, sensor_dim, motor_dim, new_state)
+    learners.put(map_id, result.version, model)
+    views.publish(map_id, result.version, state)
     return result

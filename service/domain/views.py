@@ -10,6 +10,7 @@ so a reader can never see a half-applied ingest, and reading never waits for a w
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +23,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.exceptions import MapNotFound
 from service.storage import store
 from tgng.graph import SensorimotorGraph
+from tgng.state import TGNGState
 
 # Localising one reading, a compiled scan of every node beats a KD-tree query (whose fixed cost
 # per call is ~12 us) up to some thousands of nodes: `python benchmarks/localize.py` prints the
@@ -41,7 +43,9 @@ class MapView:
     graph: SensorimotorGraph
     tree: cKDTree | None
     cache_size: int = 256
-    _cache: OrderedDict[Hashable, Any] = field(default_factory=OrderedDict, repr=False)
+    # A key's entry is in the cache from the moment one thread starts computing it: the others
+    # wait for that result instead of computing it again.
+    _cache: OrderedDict[Hashable, Future[Any]] = field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
@@ -62,37 +66,42 @@ class MapView:
         return found.tolist()
 
     def has(self, key: Hashable) -> bool:
-        """Whether ``key`` is in the cache."""
+        """Whether ``key``'s value is computed and cached (so :meth:`cached` will not wait)."""
         with self._lock:
-            return key in self._cache
+            entry = self._cache.get(key)
+        return entry is not None and entry.done()
 
     def cached(self, key: Hashable, compute: Callable[[], Any]) -> Any:
-        """``compute()`` once per key on this version (LRU of ``cache_size`` entries)."""
-        with self._lock:
-            if key in self._cache:
+        """``compute()`` once per key on this version, however many threads ask at once."""
+        with self._lock:  # an LRU of cache_size entries, computed or being computed
+            entry = self._cache.get(key)
+            owner = entry is None
+            if owner:
+                entry = self._cache[key] = Future()
+                while len(self._cache) > self.cache_size:
+                    self._cache.popitem(last=False)
+            else:
                 self._cache.move_to_end(key)
-                return self._cache[key]
-        value = compute()
-        with self._lock:
-            self._cache[key] = value
-            while len(self._cache) > self.cache_size:
-                self._cache.popitem(last=False)
+        if not owner:
+            return entry.result()
+        try:
+            value = compute()
+        except BaseException as exc:  # not cached: the waiters get it, the next call retries
+            with self._lock:
+                if self._cache.get(key) is entry:
+                    del self._cache[key]
+            entry.set_exception(exc)
+            raise
+        entry.set_result(value)
         return value
 
 
-def build_view(
-    map_id: int,
-    version: int,
-    sensor_dim: int,
-    motor_dim: int,
-    state: dict[str, Any],
-    cache_size: int = 256,
-) -> MapView:
+def build_view(map_id: int, version: int, state: TGNGState, cache_size: int = 256) -> MapView:
     """A view of one learner state."""
     graph = SensorimotorGraph.from_state(state)
     nodes = np.asarray(graph.nodes, dtype=np.float64)
     tree = cKDTree(nodes) if len(nodes) else None
-    return MapView(map_id, version, sensor_dim, motor_dim, graph, tree, cache_size)
+    return MapView(map_id, version, state.sensor_dim, state.motor_dim, graph, tree, cache_size)
 
 
 class ViewCache:
@@ -120,11 +129,9 @@ class ViewCache:
             self._views[view.map_id] = view
             return view
 
-    def publish(
-        self, map_id: int, version: int, sensor_dim: int, motor_dim: int, state: dict[str, Any]
-    ) -> None:
+    def publish(self, map_id: int, version: int, state: TGNGState) -> None:
         """Install the view of a version this process just committed."""
-        self._install(build_view(map_id, version, sensor_dim, motor_dim, state, self._cache_size))
+        self._install(build_view(map_id, version, state, self._cache_size))
 
     def evict(self, map_id: int) -> None:
         """Forget a (deleted) map."""
@@ -163,6 +170,4 @@ class ViewCache:
     def _load(self, map_id: int) -> MapView:
         """Build a view from the rows of one consistent read."""
         row, state = store.read_map_state(self._factory, map_id)
-        return build_view(
-            map_id, row.version, row.sensor_dim, row.motor_dim, state, self._cache_size
-        )
+        return build_view(map_id, row.version, state, self._cache_size)

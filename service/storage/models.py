@@ -52,16 +52,11 @@ class Map(Base):
     version: Mapped[int] = mapped_column(BigInteger, default=1)
     n_nodes: Mapped[int] = mapped_column(Integer, default=0)
     n_edges: Mapped[int] = mapped_column(Integer, default=0)
-    # Learner state beyond nodes and edges (see tgng.learner.TGNG.get_state).
     n_steps: Mapped[int] = mapped_column(BigInteger, default=0)
-    state_version: Mapped[int] = mapped_column(Integer, default=1)
-    error: Mapped[float] = mapped_column(Double, default=0.0)
-    # Running mean of the input change behind theta="auto".
-    input_change: Mapped[float] = mapped_column(Double, default=0.0)
-    n_changes: Mapped[float] = mapped_column(Double, default=0.0)
-    previous_winner: Mapped[int] = mapped_column(Integer, default=-1)
-    # float64 little-endian bytes, or NULL when there is no previous reading.
-    previous_input: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    # The rest of the learner's state beyond nodes, edges, params, dimensions and steps: the
+    # scalars of tgng.state.TGNGState (error, previous winner and input, next edge id, ...) as
+    # one JSON object, so a new scalar of the state needs no new column.
+    learner: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
@@ -78,12 +73,14 @@ class Node(Base):
 
 
 class Edge(Base):
-    """One undirected learner edge (in creation order) with its two directed halves."""
+    """One undirected learner edge, keyed by its stable id, with its two directed halves."""
 
     __tablename__ = "edges"
 
     map_id: Mapped[int] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), primary_key=True)
-    idx: Mapped[int] = mapped_column(Integer, primary_key=True)
+    # The learner's stable edge id (tgng.state.TGNGState.edge_ids): kept until the edge is
+    # removed, never reused, so removing one edge rewrites no other row.
+    id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=False)
     source: Mapped[int] = mapped_column(Integer)
     target: Mapped[int] = mapped_column(Integer)
     exp_forward: Mapped[float] = mapped_column(Double)

@@ -1,7 +1,11 @@
 """Persistence of maps: the map row with its learner state, node rows and edge rows.
 
-Vectors are stored as little-endian float64 bytes, so every float round-trips bit for bit on
-SQLite and PostgreSQL alike. An ingest writes only the rows whose bytes changed.
+A :class:`tgng.state.TGNGState` maps to rows here and only here, once in each direction
+(:func:`load_state`; :func:`insert_state` and :func:`write_changes`): nodes by index, edges by
+their stable id, the state's scalars into the map row's ``learner`` JSON beside the typed
+columns (params, dimensions, step count). Vectors are little-endian float64 bytes, so every
+float round-trips bit for bit on SQLite and PostgreSQL alike. An ingest writes the rows the
+learner reports changed (``TGNG.take_changes``) and nothing else.
 """
 
 import threading
@@ -13,27 +17,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.exceptions import MapNotFound
 from service.storage.models import Edge, Map, Node, utcnow
+from tgng.state import StateChanges, TGNGState
 
 F8 = np.dtype("<f8")
-# Every key of tgng.learner.TGNG.get_state(); each is persisted somewhere below.
-STATE_KEYS = frozenset(
-    {
-        "version",
-        "params",
-        "nodes",
-        "edges",
-        "experience",
-        "motors",
-        "motor_dim",
-        "age",
-        "error",
-        "previous_winner",
-        "previous_input",
-        "n_steps",
-        "input_change",
-        "n_changes",
-    }
-)
+# Scalars of TGNGState kept in typed columns of the map row; the others go to ``maps.learner``.
+_COLUMN_SCALARS = ("params", "sensor_dim", "motor_dim", "n_steps")
 _NODES = Node.__table__
 _EDGES = Edge.__table__
 
@@ -177,36 +165,13 @@ def list_maps(session: Session) -> list[Map]:
     return list(session.execute(select(Map).order_by(Map.id)).scalars())
 
 
-def create_map(
-    session: Session,
-    *,
-    name: str,
-    sensor_dim: int,
-    motor_dim: int,
-    params: dict[str, Any],
-    state: dict[str, Any] | None = None,
-) -> Map:
-    """A new map row (and its node and edge rows when created from a learner state)."""
-    row = Map(
-        name=name,
-        sensor_dim=sensor_dim,
-        motor_dim=motor_dim,
-        params=params,
-        version=1,
-        n_nodes=0,
-        n_edges=0,
-        n_steps=0,
-        state_version=1,
-        error=0.0,
-        input_change=0.0,
-        n_changes=0.0,
-        previous_winner=-1,
-        previous_input=None,
-    )
+def create_map(session: Session, *, name: str, state: TGNGState) -> Map:
+    """A new map row holding ``state`` (an empty one, or an imported map's), with its rows."""
+    row = Map(name=name, version=1)
     session.add(row)
+    _write_header(row, state)
     session.flush()
-    if state is not None:
-        save_state(session, row, None, state, bump_version=False)
+    insert_state(session, row, state)
     return row
 
 
@@ -218,29 +183,22 @@ def delete_map(session: Session, map_id: int) -> None:
     session.delete(row)
 
 
-def empty_state(row: Map) -> dict[str, Any]:
-    """The state of a map that has learned nothing (no nodes): what a fresh learner would have."""
-    d, m = row.sensor_dim, row.motor_dim
-    return {
-        "version": int(row.state_version),
-        "params": dict(row.params),
-        "nodes": np.zeros((0, d)),
-        "edges": np.zeros((0, 2), dtype=np.int64),
-        "experience": np.zeros((0, 2)),
-        "motors": np.zeros((0, 2, m)),
-        "motor_dim": m,
-        "age": np.zeros(0),
-        "error": 0.0,
-        "previous_winner": -1,
-        "previous_input": None,
-        "n_steps": 0,
-        "input_change": 0.0,
-        "n_changes": 0.0,
-    }
+# --------------------------------------------------------------------- rows -> state
+_EDGE_SELECT = (
+    Edge.id,
+    Edge.source,
+    Edge.target,
+    Edge.exp_forward,
+    Edge.exp_backward,
+    Edge.age,
+    Edge.motor_forward,
+    Edge.motor_backward,
+)
 
 
-def load_state(session: Session, row: Map) -> dict[str, Any]:
-    """The learner state (``TGNG.get_state`` format) of a map, read from its rows."""
+def load_state(session: Session, row: Map) -> TGNGState:
+    """The learner state of a map, read from its rows (not validated here: the learner does,
+    and every state was validated before it was written)."""
     d, m = row.sensor_dim, row.motor_dim
     node_rows = session.execute(
         select(Node.idx, Node.prototype).where(Node.map_id == row.id).order_by(Node.idx)
@@ -248,74 +206,29 @@ def load_state(session: Session, row: Map) -> dict[str, Any]:
     n = len(node_rows)
     if any(idx != i for i, (idx, _) in enumerate(node_rows)):
         raise RuntimeError(f"map {row.id}: node rows are not numbered 0..{n - 1}")
-    nodes = np.frombuffer(b"".join(p for _, p in node_rows), dtype=F8).astype(np.float64)
     edge_rows = session.execute(
-        select(
-            Edge.idx,
-            Edge.source,
-            Edge.target,
-            Edge.exp_forward,
-            Edge.exp_backward,
-            Edge.age,
-            Edge.motor_forward,
-            Edge.motor_backward,
-        )
-        .where(Edge.map_id == row.id)
-        .order_by(Edge.idx)
+        select(*_EDGE_SELECT).where(Edge.map_id == row.id).order_by(Edge.id)
     ).all()
     e = len(edge_rows)
-    if any(r.idx != i for i, r in enumerate(edge_rows)):
-        raise RuntimeError(f"map {row.id}: edge rows are not numbered 0..{e - 1}")
-    motors = np.frombuffer(
-        b"".join(r.motor_forward + r.motor_backward for r in edge_rows), dtype=F8
-    ).astype(np.float64)
-    if n == 0:
-        return empty_state(row)
-    return {
-        "version": int(row.state_version),
-        "params": dict(row.params),
-        "nodes": nodes.reshape(n, d),
-        "edges": np.array([(r.source, r.target) for r in edge_rows], dtype=np.int64).reshape(e, 2),
-        "experience": np.array(
-            [(r.exp_forward, r.exp_backward) for r in edge_rows], dtype=np.float64
-        ).reshape(e, 2),
-        "motors": motors.reshape(e, 2, m),
-        "motor_dim": m,
-        "age": np.array([r.age for r in edge_rows], dtype=np.float64),
-        "error": float(row.error),
-        "previous_winner": int(row.previous_winner),
-        "previous_input": None if row.previous_input is None else from_blob(row.previous_input),
-        "n_steps": int(row.n_steps),
-        "input_change": float(row.input_change),
-        "n_changes": float(row.n_changes),
-    }
-
-
-def _changed_rows(old: np.ndarray | None, new: np.ndarray) -> tuple[np.ndarray, int]:
-    """Indices (below both lengths) of rows whose bytes differ, and how many rows old had."""
-    n_old = 0 if old is None else len(old)
-    n = min(n_old, len(new))
-    if n == 0:
-        return np.empty(0, dtype=np.int64), n_old
-    a = np.ascontiguousarray(old[:n]).reshape(n, -1).view(np.uint64)
-    b = np.ascontiguousarray(new[:n]).reshape(n, -1).view(np.uint64)
-    return np.nonzero(np.any(a != b, axis=1))[0], n_old
-
-
-def _edge_matrix(state: dict[str, Any]) -> np.ndarray:
-    """One float64 row per edge holding everything stored for it, for byte comparison."""
-    e = len(state["edges"])
-    return np.concatenate(
-        [
-            np.asarray(state["edges"], dtype=np.float64).reshape(e, 2),
-            np.asarray(state["experience"], dtype=np.float64).reshape(e, 2),
-            np.asarray(state["age"], dtype=np.float64).reshape(e, 1),
-            np.asarray(state["motors"], dtype=np.float64).reshape(e, 2 * int(state["motor_dim"])),
-        ],
-        axis=1,
+    cols = list(zip(*edge_rows, strict=True)) if e else [()] * len(_EDGE_SELECT)
+    scalars = dict(row.learner)
+    prev = scalars.pop("previous_input", None)
+    return TGNGState(
+        **{k: getattr(row, k) for k in _COLUMN_SCALARS},
+        **scalars,
+        previous_input=None if prev is None else np.array(prev, dtype=np.float64),
+        nodes=np.frombuffer(b"".join(p for _, p in node_rows), dtype=F8).reshape(n, d),
+        edge_ids=np.array(cols[0], dtype=np.int64),
+        edges=np.array([cols[1], cols[2]], dtype=np.int64).T.reshape(e, 2),
+        experience=np.array([cols[3], cols[4]], dtype=np.float64).T.reshape(e, 2),
+        age=np.array(cols[5], dtype=np.float64),
+        motors=np.frombuffer(
+            b"".join(f + b for f, b in zip(cols[6], cols[7], strict=True)), dtype=F8
+        ).reshape(e, 2, m),
     )
 
 
+# --------------------------------------------------------------------- state -> rows
 # Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
 EDGE_COLUMNS = (
     "source",
@@ -328,94 +241,106 @@ EDGE_COLUMNS = (
 )
 
 
-def _edge_values(state: dict[str, Any]) -> list[tuple]:
-    """One tuple of :data:`EDGE_COLUMNS` values per edge of a state."""
-    e = len(state["edges"])
-    ends = np.asarray(state["edges"], dtype=np.int64).reshape(e, 2).tolist()
-    exp = np.asarray(state["experience"], dtype=np.float64).reshape(e, 2).tolist()
-    age = np.asarray(state["age"], dtype=np.float64).reshape(e).tolist()
-    motors = np.ascontiguousarray(state["motors"], dtype=F8).reshape(e, 2, int(state["motor_dim"]))
+def _edge_values(state: TGNGState, rows: np.ndarray) -> list[tuple]:
+    """``(id, *EDGE_COLUMNS)`` of the edges at positions ``rows`` of a state."""
+    ids = state.edge_ids[rows].tolist()
+    ends = state.edges[rows].tolist()
+    exp = state.experience[rows].tolist()
+    age = state.age[rows].tolist()
+    motors = np.ascontiguousarray(state.motors[rows], dtype=F8)
+    w = state.motor_dim * 8
     fwd, bwd = motors[:, 0].tobytes(), motors[:, 1].tobytes()
-    w = motors.shape[2] * 8
     return [
-        (u, v, a, b, g, fwd[i * w : (i + 1) * w], bwd[i * w : (i + 1) * w])
-        for i, ((u, v), (a, b), g) in enumerate(zip(ends, exp, age, strict=True))
+        (i, u, v, a, b, g, fwd[k * w : (k + 1) * w], bwd[k * w : (k + 1) * w])
+        for k, (i, (u, v), (a, b), g) in enumerate(zip(ids, ends, exp, age, strict=True))
     ]
 
 
-def save_state(
-    session: Session,
-    row: Map,
-    old: dict[str, Any] | None,
-    new: dict[str, Any],
-    *,
-    bump_version: bool = True,
-) -> None:
-    """Write ``new`` over the rows that hold ``old`` (None: no rows yet), touching only what
-    changed, and update the map row (version + 1 unless told otherwise)."""
-    unknown = set(new) - STATE_KEYS
-    if unknown:  # a learner state this store would silently lose: refuse instead
-        raise RuntimeError(f"learner state has keys the store does not persist: {sorted(unknown)}")
-    conn = session.connection()
-    mark = "?" if conn.dialect.paramstyle == "qmark" else "%s"
-
-    def executemany(sql: str, rows: list[tuple]) -> None:
-        # Plain DBAPI executemany: the ORM's per-parameter processing would cost more than
-        # the database's work for the thousands of rows an ingest rewrites.
-        if rows:
-            conn.exec_driver_sql(sql.replace("?", mark), rows)
-
-    nodes = np.ascontiguousarray(new["nodes"], dtype=F8)
-    changed, n_old = _changed_rows(None if old is None else old["nodes"], nodes)
-    n_new = len(nodes)
-    proto = [nodes[i].tobytes() for i in range(n_new)]
-    executemany(
-        "UPDATE nodes SET prototype = ? WHERE map_id = ? AND idx = ?",
-        [(proto[i], row.id, int(i)) for i in changed],
-    )
-    executemany(
-        "INSERT INTO nodes (map_id, idx, prototype) VALUES (?, ?, ?)",
-        [(row.id, i, proto[i]) for i in range(n_old, n_new)],
-    )
-    if n_new < n_old:
-        session.execute(delete(_NODES).where(_NODES.c.map_id == row.id, _NODES.c.idx >= n_new))
-
-    edges = _edge_matrix(new)
-    changed, e_old = _changed_rows(None if old is None else _edge_matrix(old), edges)
-    e_new = len(edges)
-    values = _edge_values(new)
-    assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)
-    executemany(
-        f"UPDATE edges SET {assignments} WHERE map_id = ? AND idx = ?",
-        [(*values[i], row.id, int(i)) for i in changed],
-    )
-    executemany(
-        f"INSERT INTO edges (map_id, idx, {', '.join(EDGE_COLUMNS)}) "
-        f"VALUES (?, ?, {', '.join('?' for _ in EDGE_COLUMNS)})",
-        [(row.id, i, *values[i]) for i in range(e_old, e_new)],
-    )
-    if e_new < e_old:
-        session.execute(delete(_EDGES).where(_EDGES.c.map_id == row.id, _EDGES.c.idx >= e_new))
-
-    experience = np.asarray(new["experience"], dtype=np.float64).reshape(e_new, 2)
-    previous_input = new["previous_input"]
-    row.params = dict(new["params"])
-    row.n_nodes = n_new
-    row.n_edges = int(np.count_nonzero(np.any(experience > 0, axis=1)))
-    row.n_steps = int(new["n_steps"])
-    row.state_version = int(new.get("version", 1))
-    row.error = float(new["error"])
-    row.input_change = float(new.get("input_change", 0.0))
-    row.n_changes = float(new.get("n_changes", 0.0))
-    row.previous_winner = int(new["previous_winner"])
-    row.previous_input = None if previous_input is None else to_blob(previous_input)
-    if bump_version:
-        row.version = row.version + 1
+def _write_header(row: Map, state: TGNGState) -> None:
+    """The map row's columns and ``learner`` JSON from a state (the version is the caller's)."""
+    scalars = state.scalars()
+    for key in _COLUMN_SCALARS:
+        setattr(row, key, scalars.pop(key))
+    row.learner = scalars
+    row.n_nodes = state.n_nodes
+    row.n_edges = state.n_edges
     row.updated_at = utcnow()
+
+
+class _Writer:
+    """Plain DBAPI ``executemany`` on the session's connection: the ORM's per-parameter
+    processing would cost more than the database's work for the rows an ingest writes."""
+
+    def __init__(self, session: Session) -> None:
+        self.conn = session.connection()
+        self.mark = "?" if self.conn.dialect.paramstyle == "qmark" else "%s"
+        self.rows = 0
+
+    def many(self, sql: str, rows: list[tuple]) -> None:
+        if rows:
+            self.conn.exec_driver_sql(sql.replace("?", self.mark), rows)
+            self.rows += len(rows)
+
+    def insert_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
+        self.many(
+            "INSERT INTO nodes (map_id, idx, prototype) VALUES (?, ?, ?)",
+            [(map_id, int(i), state.nodes[i].astype(F8).tobytes()) for i in idx],
+        )
+
+    def update_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
+        self.many(
+            "UPDATE nodes SET prototype = ? WHERE map_id = ? AND idx = ?",
+            [(state.nodes[i].astype(F8).tobytes(), map_id, int(i)) for i in idx],
+        )
+
+    def insert_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
+        marks = ", ".join("?" for _ in EDGE_COLUMNS)
+        self.many(
+            f"INSERT INTO edges (map_id, id, {', '.join(EDGE_COLUMNS)}) VALUES (?, ?, {marks})",
+            [(map_id, *values) for values in _edge_values(state, rows)],
+        )
+
+    def update_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
+        assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)
+        self.many(
+            f"UPDATE edges SET {assignments} WHERE map_id = ? AND id = ?",
+            [(*values, map_id, i) for i, *values in _edge_values(state, rows)],
+        )
+
+    def delete_edges(self, map_id: int, ids: np.ndarray) -> None:
+        self.many(
+            "DELETE FROM edges WHERE map_id = ? AND id = ?", [(map_id, int(i)) for i in ids]
+        )
+
+
+def insert_state(session: Session, row: Map, state: TGNGState) -> int:
+    """Write every node and edge row of ``state`` for a map that has none; the rows written."""
+    writer = _Writer(session)
+    writer.insert_nodes(row.id, state, np.arange(state.n_nodes))
+    writer.insert_edges(row.id, state, np.arange(len(state.edge_ids)))
+    return writer.rows
+
+
+def write_changes(session: Session, row: Map, state: TGNGState, changes: StateChanges) -> int:
+    """Bring the rows of a map from the state its row holds to ``state``, writing only what
+    ``changes`` lists (nodes and edges new or changed, edges removed), raise the version, and
+    return how many node and edge rows were written."""
+    old_nodes, old_next_id = row.n_nodes, int(row.learner["next_edge_id"])
+    writer = _Writer(session)
+    writer.update_nodes(row.id, state, changes.nodes[changes.nodes < old_nodes])
+    writer.insert_nodes(row.id, state, changes.nodes[changes.nodes >= old_nodes])
+    # Ids below the old next id are rows already stored; the others were created since.
+    stored = changes.edges < old_next_id
+    writer.update_edges(row.id, state, state.edge_rows(changes.edges[stored]))
+    writer.insert_edges(row.id, state, state.edge_rows(changes.edges[~stored]))
+    writer.delete_edges(row.id, changes.removed[changes.removed < old_next_id])
+    _write_header(row, state)
+    row.version = row.version + 1
     session.flush()
+    return writer.rows
 
 
-def read_map_state(factory: sessionmaker[Session], map_id: int) -> tuple[Map, dict[str, Any]]:
+def read_map_state(factory: sessionmaker[Session], map_id: int) -> tuple[Map, TGNGState]:
     """The map row and its learner state, read in one snapshot-isolated transaction (so they are
     of the same version even while a writer commits); or raise MapNotFound."""
     with factory() as session:

@@ -71,7 +71,7 @@ def library_snapshot(name: str, stream: dict[str, Any], *chunks: int, **params: 
             stream["sensors"][lo:hi], stream["motors"][lo:hi], resets=stream["resets"][lo:hi]
         )
     state = model.get_state()
-    return to_node_link(name, stream["sensors"].shape[1], stream["motors"].shape[1], state)
+    return to_node_link(name, state)
 
 
 def ndjson(observations: list[dict]) -> bytes:

@@ -1,14 +1,20 @@
 """The schema comes from the migrations only, matches the models, and migrates down and up."""
 
+import json
 import threading
+from dataclasses import replace
+from datetime import UTC, datetime
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import inspect
+from sqlalchemy import inspect, text
 
 from service.config import Settings
 from service.main import create_app
-from service.storage import db
+from service.storage import db, store
+from tgng.learner import TGNG
+from tgng.world import explore
 
 TABLES = {"maps", "nodes", "edges"}
 
@@ -119,3 +125,70 @@ def test_connections_opening_together_on_a_new_sqlite_file(tmp_path) -> None:
         for e in engines:
             e.dispose()
         assert not errors, (trial, errors)
+
+
+def _insert_old_map(engine, state) -> int:
+    """A map as revision 60fc37588764 stored it: scalars in columns, edges by position."""
+    prev = state.previous_input.astype("<f8").tobytes()
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO maps (name, sensor_dim, motor_dim, params, version, n_nodes, "
+                "n_edges, n_steps, state_version, error, input_change, n_changes, "
+                "previous_winner, previous_input, created_at, updated_at) VALUES ('old', 2, 2, "
+                ":params, 3, :n, :e, :steps, 1, :error, :ic, :nc, :pw, :prev, :t, :t)"
+            ),
+            {"params": json.dumps(state.params), "n": state.n_nodes, "e": state.n_edges,
+             "steps": state.n_steps, "error": state.error, "ic": state.input_change,
+             "nc": state.n_changes, "pw": state.previous_winner, "prev": prev,
+             "t": datetime.now(UTC)},
+        )
+        map_id = conn.execute(text("SELECT max(id) FROM maps")).scalar_one()
+        conn.execute(
+            text("INSERT INTO nodes (map_id, idx, prototype) VALUES (:m, :i, :p)"),
+            [{"m": map_id, "i": i, "p": w.astype("<f8").tobytes()}
+             for i, w in enumerate(state.nodes)],
+        )
+        conn.execute(
+            text("INSERT INTO edges (map_id, idx, source, target, exp_forward, exp_backward, "
+                 "age, motor_forward, motor_backward) VALUES (:m, :i, :u, :v, :a, :b, :g, :f, "
+                 ":r)"),
+            [{"m": map_id, "i": i, "u": int(u), "v": int(v), "a": float(a), "b": float(b),
+              "g": float(g), "f": mv[0].astype("<f8").tobytes(),
+              "r": mv[1].astype("<f8").tobytes()}
+             for i, ((u, v), (a, b), g, mv) in enumerate(zip(state.edges, state.experience,
+                                                             state.age, state.motors,
+                                                             strict=True))],
+        )
+    return map_id
+
+
+def test_upgrade_keeps_the_learner_state_of_existing_maps(empty_database_url: str) -> None:
+    # A map stored before stable edge ids: the upgrade must keep every value bit for bit
+    # (edge ids become the old positions), and downgrading gives the old rows back.
+    traj = explore("teleport", 5_000, seed=3)
+    model = TGNG(max_age=20).partial_fit(traj.sensors, traj.motors, traj.resets)
+    state = model.get_state()
+    assert state.edge_ids[-1] > len(state.edge_ids)  # ageing removed edges: ids are not positions
+    as_stored = replace(state, edge_ids=np.arange(len(state.edge_ids)),
+                        next_edge_id=len(state.edge_ids))
+    engine = db.make_engine(Settings(database_url=empty_database_url))
+    factory = db.make_sessionmaker(engine)
+    try:
+        db.upgrade(engine, "60fc37588764")
+        map_id = _insert_old_map(engine, state)
+        db.upgrade(engine)
+        row, loaded = store.read_map_state(factory, map_id)
+        assert loaded.differences(as_stored) == []
+        loaded.validate()
+        db.downgrade(engine, "60fc37588764")
+        with engine.connect() as conn:
+            idx = conn.execute(text("SELECT idx FROM edges WHERE map_id = :m ORDER BY idx"),
+                               {"m": map_id}).scalars().all()
+            error = conn.execute(text("SELECT error FROM maps WHERE id = :m"),
+                                 {"m": map_id}).scalar_one()
+        assert idx == list(range(len(state.edge_ids))) and error == state.error
+        db.upgrade(engine)
+        assert store.read_map_state(factory, map_id)[1].differences(as_stored) == []
+    finally:
+        engine.dispose()

@@ -10,6 +10,7 @@ from service.domain.schemas import MapCreate, MapPublic, MapsPublic
 from service.exceptions import InvalidParams
 from service.storage import store
 from service.storage.models import Map
+from tgng.state import TGNGState
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
@@ -44,13 +45,8 @@ def create_map(body: MapCreate, session: SessionDep, response: Response) -> MapP
         check_params(params, body.sensor_dim, body.motor_dim)
     except ValueError as exc:
         raise InvalidParams(str(exc)) from exc
-    row = store.create_map(
-        session,
-        name=body.name,
-        sensor_dim=body.sensor_dim,
-        motor_dim=body.motor_dim,
-        params=params,
-    )
+    state = TGNGState.empty(body.sensor_dim, body.motor_dim, params)
+    row = store.create_map(session, name=body.name, state=state)
     session.commit()
     response.headers["Location"] = f"/v1/maps/{row.id}"
     return to_public(row)

@@ -4,16 +4,14 @@ import json
 from enum import StrEnum
 from typing import Annotated, Any
 
-import numpy as np
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
 from service.api.bodies import require_json
-from service.api.deps import MapId, SessionDep, SettingsDep
+from service.api.deps import MapId, SessionDep, SessionmakerDep, SettingsDep
 from service.api.routes.maps import to_public
 from service.domain.ingest import load_json
-from service.domain.learning import model_from_state
 from service.domain.params import TGNGParams
 from service.domain.schemas import MapPublic
 from service.exceptions import InvalidSnapshot
@@ -55,19 +53,19 @@ def _dumps(data: Any) -> bytes:
     },
 )
 def read_snapshot(
-    request: Request,
     map_id: MapId,
+    factory: SessionmakerDep,
     format: Annotated[SnapshotFormat, Query(description="Encoding.")] = SnapshotFormat.json,
 ) -> Response:
     """The whole map at its newest version."""
-    row, state = store.read_map_state(request.app.state.sessionmaker, map_id)
+    row, state = store.read_map_state(factory, map_id)
     headers = {"X-Map-Version": str(row.version)}
     if format is SnapshotFormat.graphml:
         content = export.to_graphml(row.name, state)
     elif format is SnapshotFormat.geojson:
         content = _dumps(export.to_geojson(row.name, state))
     else:
-        content = _dumps(export.to_node_link(row.name, row.sensor_dim, row.motor_dim, state))
+        content = _dumps(export.to_node_link(row.name, state))
     return Response(content, media_type=_MEDIA[format], headers=headers)
 
 
@@ -91,20 +89,12 @@ async def import_map(request: Request, session: SessionDep, settings: SettingsDe
 
     def create() -> MapPublic:
         data = load_json(body, "the snapshot")
-        name, d, m, state = export.from_node_link(data, max_nodes=settings.max_nodes_import)
-        try:
-            TGNGParams.model_validate(state["params"])
-            model_from_state(state).partial_fit(np.zeros((0, d)), np.zeros((0, m)))
-        except (ValueError, TypeError, KeyError) as exc:
+        name, state = export.from_node_link(data, max_nodes=settings.max_nodes_import)
+        try:  # the parameters as the API takes them (strict types, no unknown names)
+            TGNGParams.model_validate(state.params)
+        except ValueError as exc:
             raise InvalidSnapshot(str(exc)) from exc
-        row = store.create_map(
-            session,
-            name=name,
-            sensor_dim=d,
-            motor_dim=m,
-            params=dict(state["params"]),
-            state=state if len(state["nodes"]) else None,
-        )
+        row = store.create_map(session, name=name, state=state)
         session.commit()
         return to_public(row)
 
