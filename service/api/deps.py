@@ -1,10 +1,17 @@
-"""Request dependencies as ``Annotated`` aliases: settings, a session, the map, its view."""
+"""Request dependencies as ``Annotated`` aliases: settings, a session, the map, its view.
 
-from collections.abc import Iterator
-from typing import Annotated
+Every object a route takes from the app comes from one of these, so a test can replace it with
+``app.dependency_overrides``. The read path's routes (navigation, health) take theirs through
+:func:`resolve`, which honours the overrides without FastAPI's dependency injection.
+"""
+
+import inspect
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any
 
 from fastapi import Depends, Path, Request
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.domain.learning import LearnerCache
@@ -20,9 +27,22 @@ async def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
+async def get_sessionmaker(request: Request) -> sessionmaker[Session]:
+    """The factory of the app's database sessions."""
+    return request.app.state.sessionmaker
+
+
+async def get_reader(request: Request) -> Engine:
+    """The engine for one-statement reads (version checks, pings)."""
+    return request.app.state.reader
+
+
+SessionmakerDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
+
+
+def get_session(factory: SessionmakerDep) -> Iterator[Session]:
     """A session for this request, closed (rolled back if uncommitted) afterwards."""
-    with request.app.state.sessionmaker() as session:
+    with factory() as session:
         yield session
 
 
@@ -49,3 +69,17 @@ def get_map_row(session: SessionDep, map_id: MapId) -> Map:
 
 
 MapDep = Annotated[Map, Depends(get_map_row)]
+
+
+# For the routes an agent calls at every step, where resolving a ``Depends`` cost more than a
+# cached answer (~65 us): without an override this is one dict lookup and a call. An override is
+# called with the request if it takes a parameter, else with none (its own parameters are not
+# injected).
+async def resolve(request: Request, dependency: Callable[[Request], Any]) -> Any:
+    """``dependency``'s value, or its override's, without FastAPI's dependency injection."""
+    override = request.app.dependency_overrides.get(dependency)
+    if override is None:
+        value = dependency(request)
+    else:
+        value = override(request) if inspect.signature(override).parameters else override()
+    return await value if inspect.isawaitable(value) else value

@@ -1,4 +1,4 @@
-"""Answering locate, plan and act on a snapshot view with tgng.planner and tgng.controller:
+"""Answering locate, plan and act on a map view with tgng.planner and tgng.controller:
 requests are localised, constraints translated, and goal activations cached per version.
 
 Answers are built with ``model_construct``: their values come from the map's own arrays, so
@@ -116,7 +116,7 @@ def _activation_key(goal: int, constraints: Constraints, gamma: float) -> tuple:
 
 
 @dataclass(frozen=True)
-class Query:
+class Resolved:
     """A plan or act request resolved on one view: where from, where to, under what."""
 
     view: MapView
@@ -132,18 +132,18 @@ class Query:
         return self.view.has(self.key)
 
 
-def prepare(view: MapView, body: PlanRequest | ActRequest) -> Query:
+def prepare(view: MapView, body: PlanRequest | ActRequest) -> Resolved:
     """Resolve a request's start (the plan's start or the act's active node), goal and
     constraints on the view, checking every id and dimension."""
     here = (body.start, "start") if isinstance(body, PlanRequest) else (body.sensor, "sensor")
     start, goal = resolve(view, [here, (body.goal, "goal")])
     constraints = to_constraints(view, body.constraints)
-    return Query(
+    return Resolved(
         view, body, start, goal, constraints, _activation_key(goal, constraints, body.gamma)
     )
 
 
-def field(q: Query) -> GoalField:
+def field(q: Resolved) -> GoalField:
     """The goal activation (eq. 3) and best edges, once per version, goal, constraints, gamma."""
     return q.view.cached(
         q.key, lambda: goal_field(q.view.graph, q.goal, q.constraints, gamma=q.body.gamma)
@@ -169,7 +169,7 @@ def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
     return LocateResult.model_construct(version=view.version, matches=matches)
 
 
-def plan_route(q: Query) -> PlanPublic:
+def plan_route(q: Resolved) -> PlanPublic:
     """The library's plan from start to goal under the constraints (or its ``NoPath``)."""
     view, start, goal = q.view, q.start, q.goal
     p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
@@ -187,7 +187,7 @@ def plan_route(q: Query) -> PlanPublic:
     )
 
 
-def act(q: Query) -> ActPublic:
+def act(q: Resolved) -> ActPublic:
     """One control step: the active node and the motor vector to execute toward the goal."""
     view, node, goal, constraints = q.view, q.start, q.goal, q.constraints
     a = field(q).activation

@@ -1,10 +1,10 @@
 """GET /health and GET /v1/status."""
 
-import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine
 from svc_helpers import assert_problem, new_map
 
+from service.api.deps import get_reader
 from service.storage import db
 
 
@@ -14,12 +14,12 @@ def test_health_ok(client: TestClient) -> None:
     assert r.json() == {"status": "ok", "database": "ok"}
 
 
-def test_health_503_when_database_unreachable(
-    client: TestClient, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_health_503_when_database_unreachable(client: TestClient) -> None:
     dead = create_engine("postgresql+psycopg://nobody@127.0.0.1:1/none", pool_pre_ping=False)
-    monkeypatch.setattr(client.app.state, "reader", dead)
+    client.app.dependency_overrides[get_reader] = lambda: dead
     assert_problem(client.get("/health"), 503, "database_unavailable")
+    client.app.dependency_overrides.clear()
+    assert client.get("/health").status_code == 200
 
 
 def test_status(client: TestClient, backend: str) -> None:

@@ -4,11 +4,14 @@ import json
 
 import numpy as np
 import pytest
+from fastapi import Request
 from fastapi.testclient import TestClient
 from svc_helpers import as_observations, assert_problem, new_map, walk
 
 import service.domain.planning
 import service.domain.views
+from service.api.deps import get_app_settings, get_views
+from service.config import Settings
 from service.domain.schemas import ActPublic, LocateResult, PlanPublic
 from tgng.controller import control_motor
 from tgng.graph import SensorimotorGraph
@@ -100,16 +103,17 @@ def test_readings_localise_the_same_either_way(
     # name the node the library's winner rule names.
     monkeypatch.setattr(service.domain.views, "SCAN_MAX_NODES", scan_max_nodes)
     graph = teleport["graph"]
+    reaches_goal = goal_activation(graph, 0) > 0
     readings = np.random.default_rng(5).uniform(0.0, 21.0, (50, 2))
     localised = 0
     for x in readings:
         body = {"sensor": x.tolist(), "goal": {"node": 0}}
         r = client.post(f"/v1/maps/{teleport_map}/act", json=body)
-        assert r.status_code in (200, 422), r.text
-        if r.status_code == 422:
-            assert r.json()["code"] == "unreachable"
+        node = graph.nearest(x)
+        if not reaches_goal[node]:  # the answer names no node: the unreachable problem
+            assert assert_problem(r, 422, "unreachable")["reason"] == "map"
             continue
-        assert r.json()["node"] == graph.nearest(x)
+        assert r.status_code == 200 and r.json()["node"] == node, r.text
         localised += 1
     assert localised >= 25
 
@@ -366,3 +370,38 @@ def test_act_reuses_the_plan_until_the_map_changes(
     again = client.post(f"/v1/maps/{map_id}/act", json=body).json()
     assert again["version"] == first["version"] + 1
     assert len(calls) == 3
+
+
+def test_read_path_honours_dependency_overrides(
+    client: TestClient, teleport: dict, teleport_map: int
+) -> None:
+    # The navigation routes skip FastAPI's dependency injection, but not its overrides.
+    real = client.app.state.views
+    asked: list[int] = []
+
+    class CountingViews:  # an override called with no arguments
+        async def get(self, map_id: int) -> service.domain.views.MapView:
+            asked.append(map_id)
+            return await real.get(map_id)
+
+    limited = client.app.state.settings.model_copy(update={"max_k": 1})
+
+    async def limited_settings(request: Request) -> Settings:  # one called with the request
+        assert request.url.path.startswith("/v1/maps/")
+        return limited
+
+    client.app.dependency_overrides[get_views] = CountingViews
+    client.app.dependency_overrides[get_app_settings] = limited_settings
+    url = f"/v1/maps/{teleport_map}"
+    assert client.post(f"{url}/locate", json={"sensor": [1.0, 1.0]}).status_code == 200
+    too_many = client.post(f"{url}/locate", json={"sensor": [1.0, 1.0], "k": 2})
+    assert assert_problem(too_many, 422, "invalid_request")["detail"] == "k may be at most 1"
+    plan = client.post(f"{url}/plan", json={"start": {"node": 0}, "goal": {"node": 0}})
+    assert plan.status_code == 200, plan.text
+    at_goal = {"sensor": teleport["graph"].nodes[0].tolist(), "goal": {"node": 0}}
+    act = client.post(f"{url}/act", json=at_goal)
+    assert act.status_code == 200 and act.json()["at_goal"], act.text
+    assert asked == [teleport_map] * 4
+    client.app.dependency_overrides.clear()
+    assert client.post(f"{url}/locate", json={"sensor": [1.0, 1.0], "k": 2}).status_code == 200
+    assert asked == [teleport_map] * 4

@@ -6,7 +6,7 @@ from importlib import metadata
 from fastapi import APIRouter, Request
 
 import service
-from service.api.deps import SessionDep
+from service.api.deps import SessionDep, get_reader, get_views, resolve
 from service.domain.schemas import HealthPublic, StatusPublic
 from service.exceptions import DatabaseUnavailable
 from service.storage import db, store
@@ -17,8 +17,10 @@ router = APIRouter(tags=["health"])
 @router.get("/health", response_model=HealthPublic)
 async def health(request: Request) -> HealthPublic:
     """Answer 200 when the database answers, else 503."""
+    # Not through Depends, as the navigation routes: this is the benchmark's baseline request.
+    views, reader = await resolve(request, get_views), await resolve(request, get_reader)
     try:
-        await request.app.state.views.io(store.ping, request.app.state.reader)
+        await views.io(store.ping, reader)
     except Exception as exc:  # any failure to reach the database (driver errors included)
         raise DatabaseUnavailable(
             f"the database is not reachable: {type(exc).__name__}"

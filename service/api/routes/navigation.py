@@ -1,8 +1,9 @@
 """Reading the map: locate a reading, plan a path, take one control step.
 
 This is the hot path (an agent asks at every step), so its routes read and answer bytes with
-:mod:`service.api.bodies` and fetch the map's view directly rather than through a dependency:
-FastAPI's generic handling of bodies and dependencies cost more than a cached plan itself.
+:mod:`service.api.bodies` and take the map views and settings by :func:`service.api.deps.resolve`
+(which honours ``app.dependency_overrides``) rather than through ``Depends``: FastAPI's generic
+handling of bodies and dependencies cost more than a cached plan itself.
 """
 
 from collections.abc import Callable
@@ -12,7 +13,7 @@ from fastapi import APIRouter, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
 from service.api.bodies import openapi_body, read_model, respond
-from service.api.deps import MapId
+from service.api.deps import MapId, get_app_settings, get_views, resolve
 from service.domain import planning
 from service.domain.schemas import (
     ActPublic,
@@ -42,7 +43,8 @@ OPENAPI_MODELS = (LocateRequest, PlanRequest, ActRequest)
 
 async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[MapView, Body]:
     """The view of the map's newest committed version (or 404), then the body as ``model``."""
-    view = await request.app.state.views.get(map_id)
+    views = await resolve(request, get_views)
+    view = await views.get(map_id)
     return view, await read_model(request, model)
 
 
@@ -50,11 +52,11 @@ async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[MapVi
 # others (a Dijkstra over the map) run in the threadpool.
 
 
-async def _answer(fn: Callable[[planning.Query], Any], view: MapView, body: Any) -> Any:
-    query = planning.prepare(view, body)
-    if query.is_cached:
-        return fn(query)
-    return await run_in_threadpool(fn, query)
+async def _answer(fn: Callable[[planning.Resolved], Any], view: MapView, body: Any) -> Any:
+    resolved = planning.prepare(view, body)
+    if resolved.is_cached:
+        return fn(resolved)
+    return await run_in_threadpool(fn, resolved)
 
 
 @router.post(
@@ -66,7 +68,8 @@ async def _answer(fn: Callable[[planning.Query], Any], view: MapView, body: Any)
 async def locate(map_id: MapId, request: Request) -> Response:
     """The k nearest nodes to a sensor reading (KD-tree over the current version)."""
     view, body = await _read(request, map_id, LocateRequest)
-    return respond(planning.locate(view, body, request.app.state.settings.max_k))
+    settings = await resolve(request, get_app_settings)
+    return respond(planning.locate(view, body, settings.max_k))
 
 
 @router.post(

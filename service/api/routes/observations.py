@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query, Request, status
 from starlette.concurrency import run_in_threadpool
 
 from service.api.bodies import media_type
-from service.api.deps import MapId, SettingsDep
+from service.api.deps import LearnersDep, MapId, SessionmakerDep, SettingsDep, ViewsDep
 from service.domain.ingest import parse_stream
 from service.domain.learning import learn
 from service.domain.schemas import IngestResult, Observation, ObservationBatch
@@ -55,13 +55,14 @@ async def ingest_observations(
     map_id: MapId,
     request: Request,
     settings: SettingsDep,
+    factory: SessionmakerDep,
+    learners: LearnersDep,
+    views: ViewsDep,
     expected_steps: Annotated[
         int | None, Query(ge=0, description="Same as the body's expected_steps (for NDJSON).")
     ] = None,
 ) -> IngestResult:
     """Learn a sensor stream: all of it as one new version, or nothing."""
-    app = request.app
-    factory = app.state.sessionmaker
 
     def dims() -> tuple[int, int]:
         with factory() as session:
@@ -85,9 +86,7 @@ async def ingest_observations(
     ):
         raise InvalidRequest("expected_steps in the query and in the body differ")
     expected = stream.expected_steps if stream.expected_steps is not None else expected_steps
-    return await run_in_threadpool(
-        learn, factory, app.state.learners, app.state.views, map_id, stream, expected
-    )
+    return await run_in_threadpool(learn, factory, learners, views, map_id, stream, expected)
 
 
 # The body is parsed by hand (for line numbers and NDJSON); these keep its schemas in the spec.
