@@ -99,12 +99,12 @@ def test_workers_share_the_newest_version(make_client) -> None:
         v = r.json()["version"]
         for worker in (a, b):
             got = worker.post(f"/v1/maps/{map_id}/locate", json={"sensor": [0.0, 0.0]})
-            assert got.json()["version"] >= v
+            assert got.status_code == 200 and got.json()["version"] == v, got.text
             plan = worker.post(
                 f"/v1/maps/{map_id}/plan",
                 json={"start": {"sensor": [0.0, 0.0]}, "goal": {"sensor": [4.0, 4.0]}},
             )
-            assert plan.status_code in (200, 422) and plan.json()["version"] >= v
+            assert plan.status_code == 200 and plan.json()["version"] == v, plan.text
         assert reader.get(f"/v1/maps/{map_id}").json()["version"] == v
     stream = _stream(batches)
     want = library_snapshot("w", stream, 50, 100, 150)
@@ -191,8 +191,7 @@ def test_readers_do_not_wait_for_a_writer(client, database_url: str, backend: st
                 (f"/v1/maps/{map_id}/act", {"sensor": [0.0, 0.0], "goal": {"node": 1}}),
             ]:
                 r = client.post(path, json=body)
-                assert r.status_code in (200, 422), r.text
-                assert r.json().get("version", 2) == 2
+                assert r.status_code == 200 and r.json()["version"] == 2, r.text
             assert client.get(f"/v1/maps/{map_id}").json()["name"] == "held"  # not uncommitted
             assert client.get(f"/v1/maps/{map_id}/snapshot").status_code == 200
             assert client.get("/health").status_code == 200

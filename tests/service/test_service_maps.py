@@ -83,13 +83,11 @@ def test_create_rejects_malformed_json_and_content_type(client: TestClient) -> N
         content=b'{"name": "x", "sensor_dim": 2, "params": {"delta": NaN}}',
         headers={"content-type": "application/json"},
     )
-    assert nan.status_code in (400, 422) and nan.json()["code"] in (
-        "malformed_json",
-        "invalid_params",
-    )
+    # This body is parsed by FastAPI, which takes NaN as a number: the learner rejects it.
+    problem = assert_problem(nan, 422, "invalid_params")
+    assert problem["detail"] == "delta must be in (0, 1], got nan"
     text = client.post("/v1/maps", content=b"name=x", headers={"content-type": "text/plain"})
-    assert 400 <= text.status_code < 500
-    assert text.headers["content-type"].startswith("application/problem+json")
+    assert assert_problem(text, 422, "invalid_request")["errors"][0]["loc"] == ["body"]
 
 
 @pytest.mark.parametrize("map_id", ["abc", "0", "-1", "99999999999999999999", "2147483648"])

@@ -147,8 +147,7 @@ def test_import_rejects_invalid_snapshots(client: TestClient, learned: tuple[int
     count = client.get("/v1/maps").json()["count"]
     for name, bad in _mutations(data):
         r = client.post("/v1/maps/import", content=json.dumps(bad), headers=JSON)
-        assert r.status_code == 422, (name, r.text)
-        assert r.json()["code"] in ("invalid_snapshot", "invalid_request"), name
+        assert (r.status_code, r.json()["code"]) == (422, "invalid_snapshot"), (name, r.text)
     assert_problem(
         client.post("/v1/maps/import", content=b"[1,", headers=JSON), 400, "malformed_json"
     )
