@@ -219,6 +219,10 @@ def test_invalid_batches_raise():
     with pytest.raises(NotFittedError, match="not learned"):
         TGNG().nodes_  # noqa: B018
     assert not hasattr(TGNG(), "n_features_in_")  # NotFittedError is an AttributeError
+    with pytest.raises(InvalidInput, match="beyond 1e\\+150"):
+        model.partial_fit(np.array([[1e200, 0.0]]), np.zeros((1, 2)))
+    with pytest.raises(InvalidInput, match="motors hold a value beyond"):
+        model.partial_fit(np.zeros((1, 2)), np.array([[-1e151, 0.0]]))
     with pytest.raises(InvalidInput, match="would pass"):
         TGNG.from_state(replace(model.get_state(), n_steps=MAX_COUNT - 1)).partial_fit(X, M)
 

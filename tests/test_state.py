@@ -48,6 +48,7 @@ def _swap(a: np.ndarray, k: int, value) -> np.ndarray:
         (lambda s: {"edges": np.vstack([s.edges[:-1], s.edges[:1]])}, "same pair"),
         (lambda s: {"nodes": _swap(s.nodes, 0, np.nan)}, "not finite"),
         (lambda s: {"motors": _swap(s.motors, 3, np.inf)}, "not finite"),
+        (lambda s: {"nodes": _swap(s.nodes, 2, 1e200)}, "beyond 1e\\+150"),
         (lambda s: {"experience": _swap(s.experience, 0, -1.0)}, ">= 0"),
         (lambda s: {"edge_ids": s.edge_ids[::-1].copy()}, "strictly increasing"),
         (lambda s: {"next_edge_id": int(s.edge_ids[-1])}, "below next_edge_id"),

@@ -12,7 +12,7 @@ import numpy as np
 from tgng import _tgng_kernel as _k
 from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFittedError
 from tgng.graph import SensorimotorGraph
-from tgng.state import MAX_COUNT, StateChanges, TGNGState
+from tgng.state import MAX_COUNT, MAX_VALUE, StateChanges, TGNGState
 
 __all__ = ["TGNG", "ASSOCIATIONS"]
 
@@ -238,8 +238,9 @@ class TGNG:
         InvalidParameter
             On invalid parameters.
         InvalidInput
-            On wrong shapes, dimensions that differ from earlier batches, non-finite
-            values, or a step count that would pass 2**63 - 1.
+            On wrong shapes, dimensions that differ from earlier batches, values that are
+            not finite or beyond ``tgng.state.MAX_VALUE`` (1e150) in magnitude, or a step
+            count that would pass 2**63 - 1.
 
         Learning N rows in one call or in any split into several calls gives the
         identical map.
@@ -277,6 +278,9 @@ class TGNG:
             raise InvalidInput("sensors contain NaN or infinity")
         if not np.all(np.isfinite(M)):
             raise InvalidInput("motors contain NaN or infinity")
+        for what, a in (("sensors", X), ("motors", M)):
+            if a.size and np.abs(a).max() > MAX_VALUE:
+                raise InvalidInput(f"{what} hold a value beyond {MAX_VALUE:g} in magnitude")
         if not hasattr(self, "_W"):
             self._allocate(X.shape[1], M.shape[1])
         elif X.shape[1] != self._W.shape[1] or M.shape[1] != self._mv.shape[2]:

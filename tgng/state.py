@@ -21,7 +21,7 @@ import numpy as np
 
 from tgng.exceptions import InvalidState
 
-__all__ = ["STATE_VERSION", "MAX_COUNT", "TGNGState", "StateChanges"]
+__all__ = ["STATE_VERSION", "MAX_COUNT", "MAX_NODES", "MAX_VALUE", "TGNGState", "StateChanges"]
 
 #: Version of the state layout (1: edges without ids; 2: stable edge ids).
 STATE_VERSION = 2
@@ -29,6 +29,10 @@ STATE_VERSION = 2
 MAX_COUNT = 2**63 - 1
 #: Largest node count: node indices are stored in signed 32-bit columns.
 MAX_NODES = 2**31 - 1
+#: Largest magnitude of a reading or motor value. Squared Euclidean distances between readings
+#: of up to 4096 values this large stay below float64's maximum (4096 * (2e150)**2 < 1.8e308),
+#: so the winner search can never overflow to infinity (and find no winner).
+MAX_VALUE = 1e150
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -193,6 +197,8 @@ class TGNGState:
                 )
             if kind == "f" and not np.isfinite(a).all():
                 raise InvalidState(f"{name} holds a number that is not finite")
+            if name in ("nodes", "motors") and a.size and np.abs(a).max() > MAX_VALUE:
+                raise InvalidState(f"{name} holds a value beyond {MAX_VALUE:g} in magnitude")
         if (self.experience < 0).any() or (self.age < 0).any():
             raise InvalidState("experience and age must be >= 0")
         if E:
