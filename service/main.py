@@ -10,6 +10,7 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.routing import APIRoute
 
 import service
+from service.api.docs import install_docs
 from service.api.middleware import BodySizeLimit
 from service.api.routes import health, maps, navigation, observations, snapshots
 from service.config import Settings, get_settings
@@ -76,6 +77,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=DESCRIPTION,
         generate_unique_id_function=operation_id,
         lifespan=lifespan,
+        docs_url=None,  # FastAPI's pages load their scripts from a CDN: install_docs serves them
+        redoc_url=None,
     )
     app.state.settings = settings
     install_error_handlers(app)
@@ -84,5 +87,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # routes an agent calls at every step are tried before all others.
     for module in (navigation, health, maps, snapshots, observations):
         app.include_router(module.router)
+    install_docs(app)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
