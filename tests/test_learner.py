@@ -8,6 +8,7 @@ import pytest
 
 from tgng import _tgng_kernel as kernel
 from tgng.exceptions import InvalidInput, NotFittedError
+from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.state import MAX_COUNT, TGNGState
 from tgng.world import explore
@@ -176,13 +177,15 @@ def test_map_grows_less_for_larger_theta():
     assert nodes[0] > nodes[1] > nodes[2]
 
 
-def test_auto_theta_follows_the_mean_input_change():
-    traj = explore("empty", 5_000, seed=0)
-    model = TGNG(theta="auto", auto_factor=0.8).partial_fit(traj.sensors, traj.motors, traj.resets)
+def test_auto_theta_follows_the_geometric_mean_input_change():
+    traj = explore("teleport", 5_000, sensor="distance", seed=0)
+    model = TGNG(theta="auto").partial_fit(traj.sensors, traj.motors, traj.resets)
     state = model.get_state()
     steps = np.linalg.norm(np.diff(traj.sensors, axis=0), axis=1)
-    assert state.input_change == pytest.approx(steps.mean())
+    steps = steps[steps > 0]
+    assert state.input_change == pytest.approx(np.exp(np.log(steps).mean()), rel=1e-9)
     assert state.n_changes == len(steps)
+    assert state.input_change < 0.8 * steps.mean()  # the heavy tail moves it far less
 
 
 @pytest.mark.parametrize(
@@ -234,3 +237,68 @@ def test_sklearn_style_params():
     with pytest.raises(ValueError, match="unknown TGNG parameter"):
         model.set_params(alpha=1)
     assert repr(TGNG()).startswith("TGNG(theta=0.4")
+
+
+def test_transition_ageing_counts_changes_of_winner_not_readings():
+    # Walk 0 -> 1 once, then stay at node 1: per step the edge ages, per transition it does not.
+    X = np.array([[0.0, 0.0], [1.0, 0.0]] + [[1.0, 0.0]] * 10)
+    M = np.zeros_like(X)
+    steps = TGNG(theta=0.4, delta=1.0, max_age=3).partial_fit(X, M)
+    transitions = TGNG(theta=0.4, delta=1.0, max_age=3, ageing="transitions").partial_fit(X, M)
+    assert len(steps.edges_) == 0
+    assert transitions.age_.tolist() == [0.0] and transitions.n_edges_ == 1
+    # Back and forth between nodes 0 and 1 and a third node 2: every transition into node 1
+    # ages node 1's other edges.
+    walk = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]] + [[1.0, 0.0], [2.0, 0.0]] * 3)
+    model = TGNG(theta=0.4, delta=1.0, max_age=100, ageing="transitions")
+    model.partial_fit(walk, np.zeros_like(walk))
+    ages = dict(zip(map(tuple, model.edges_.tolist()), model.age_.tolist(), strict=True))
+    # edge 1-0 learned at step 1; since then node 1 was entered 3 times (steps 3, 5, 7), each
+    # time aging it by one; edge 2-1 learns on every transition
+    assert ages[(1, 0)] == 3.0 and ages[(2, 1)] == 0.0
+
+
+def test_adapt_moves_the_winner_toward_the_input():
+    X = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 0.0]])
+    model = TGNG(theta=1.0, delta=1.0, adapt=0.5).partial_fit(X, np.zeros_like(X))
+    # GNG step 6: w <- w + adapt (x - w), twice: 0 -> 0.1 -> 0.15
+    assert np.allclose(model.nodes_, [[0.15, 0.0]], rtol=0, atol=1e-15)
+    assert TGNG(theta=1.0, delta=1.0).partial_fit(X, np.zeros_like(X)).nodes_.tolist() == [
+        [0.0, 0.0]]
+
+
+def test_min_share_hides_edges_with_little_experience_from_planning():
+    model = TGNG(min_share=0.2)
+    state = TGNGState(
+        params=model.get_params(), sensor_dim=2, motor_dim=2,
+        nodes=np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [5.0, 5.0]]),
+        edge_ids=np.arange(3), edges=np.array([[0, 1], [0, 2], [0, 3]]),
+        experience=np.array([[10.0, 4.0], [2.0, 0.0], [1.0, 1.0]]),
+        motors=np.ones((3, 2, 2)), age=np.zeros(3), next_edge_id=3,
+        previous_winner=0, previous_input=np.zeros(2), n_steps=20,
+    ).validate()
+    g = TGNG.from_state(state).graph()
+    # out of node 0: 10 (kept), 2 = 0.2 * 10 (kept), 1 < 0.2 * 10 (dropped); 3 -> 0 is node
+    # 3's only out-edge, so its share is 1 (kept)
+    pairs = sorted(zip(g.sources.tolist(), g.indices.tolist(), strict=True))
+    assert pairs == [(0, 1), (0, 2), (1, 0), (3, 0)]
+    assert g.to_networkx().number_of_edges() == 4
+    assert SensorimotorGraph.from_state(state).indices.tolist() == g.indices.tolist()
+
+
+def test_trajectory_association_shares_by_change_of_activity():
+    # Nodes 0 and 1 one block apart, node 2 far away but linked to both (a teleport edge).
+    # Moving from beside node 0 to beside node 1 leaves 0 and approaches 1; node 2's distance
+    # shrinks too, but its activity stays near 0, so the teleport edge 0 -> 2 gets no share.
+    params = TGNG(association="trajectory", theta=0.4, delta=1.0, max_age=None).get_params()
+    state = TGNGState(
+        params=params, sensor_dim=2, motor_dim=2,
+        nodes=np.array([[0.0, 0.0], [1.0, 0.0], [10.0, 0.0]]),
+        edge_ids=np.arange(3), edges=np.array([[0, 1], [0, 2], [1, 2]]),
+        experience=np.zeros((3, 2)), motors=np.zeros((3, 2, 2)), age=np.zeros(3),
+        next_edge_id=3, previous_winner=0, previous_input=np.array([0.1, 0.0]), n_steps=1,
+    )
+    model = TGNG.from_state(state).partial_fit(np.array([[0.9, 0.0]]), np.array([[0.8, 0.0]]))
+    exp = model.experience_
+    assert exp[1, 0] < 1e-6  # 0 -> 2: nothing, where raw distances gave it half the update
+    assert exp[0, 0] == pytest.approx(1.0, abs=1e-6)  # 0 -> 1 takes the whole update

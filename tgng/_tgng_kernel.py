@@ -160,15 +160,19 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
 
 @numba.njit(cache=True)
 def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
+          age_transitions, adapt,
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
           node_dirty, edge_dirty, cand, delta_d):
     """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
 
     ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
-    instead ``auto_kappa`` times the running mean of the change of sensory input
-    between consecutive readings (theta="auto"). Edges older than ``max_age``
-    steps are removed (inf: never). ``cand``/``delta_d`` are scratch buffers of
-    length max_degree + 2.
+    instead ``auto_kappa`` times the running geometric mean of the change of
+    sensory input between consecutive readings (theta="auto"; steps without change
+    are left out). Edges older than ``max_age`` are removed (inf: never); an edge
+    ages by one each step its node wins, or with ``age_transitions`` only on the
+    steps where the winner changes. ``adapt`` > 0 moves the winner's prototype that
+    fraction of the way to the input (GNG step 6, the winner only).
+    ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
     """
     n_rows = X.shape[0]
     cap_nodes = W.shape[0]
@@ -201,15 +205,23 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         s2 = prev[0]  # Step 3, second winner: the previous iteration's nearest node.
         if degree[s1] + 2 > adj.shape[1] or (s2 >= 0 and degree[s2] + 2 > adj.shape[1]):
             return t - start, FULL_DEGREE
-        # theta="auto": the threshold follows the mean change of input per step.
+        # theta="auto": the threshold follows the geometric mean change of input per
+        # step, which the rare large jumps (teleports, a distance ray passing a corner)
+        # move far less than they move the arithmetic mean.
         th = theta
         if auto_kappa > 0.0 and not reset:
             step = 0.0
             for k in range(x.shape[0]):
                 u = x[k] - prev_x[k]
                 step += u * u
-            scalars[2] += 1.0  # running mean over all steps within episodes
-            scalars[1] += (math.sqrt(step) - scalars[1]) / scalars[2]
+            if step > 0.0:
+                scalars[2] += 1.0  # running mean of log |dx| over the steps that change
+                if scalars[2] == 1.0:
+                    scalars[1] = math.sqrt(step)
+                else:
+                    log_mean = math.log(scalars[1])
+                    log_mean += (0.5 * math.log(step) - log_mean) / scalars[2]
+                    scalars[1] = math.exp(log_mean)
         if auto_kappa > 0.0:
             th = auto_kappa * scalars[1]
         # eq. 1: eps <- eps + delta (d - eps)
@@ -225,7 +237,12 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             s1 = r
             d = 0.0
             scalars[0] = 0.0  # the error is spent on the new node
-        if not reset:
+        elif adapt > 0.0:
+            # GNG step 6, the winner only: w_s1 <- w_s1 + adapt (x - w_s1)
+            for k in range(x.shape[0]):
+                W[s1, k] += adapt * (x[k] - W[s1, k])
+            node_dirty[s1] = 1
+        if not reset and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
         if not reset and s1 != s2:
             motor = M[t]
@@ -236,9 +253,9 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
                     e = _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, s2, s1)
                 _update_directed(ends, exp, mv, age, edge_dirty, e, s2, motor, 1.0, beta_m)
             else:
-                _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge,
-                                      degree, ends, eid, exp, mv, age, edge_dirty, counts,
-                                      cand, delta_d)
+                _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, th, W, adj,
+                                      adj_edge, degree, ends, eid, exp, mv, age, edge_dirty,
+                                      counts, cand, delta_d)
         prev[0] = s1
         prev[1] += 1
         for k in range(x.shape[0]):
@@ -248,16 +265,22 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
 
 
 @numba.njit(cache=True)
-def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, degree,
+def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, sigma, W, adj, adj_edge, degree,
                           ends, eid, exp, mv, age, edge_dirty, counts, cand, delta_d):
-    """Update all edges from nodes the robot left to nodes it approached.
+    """Update all edges from nodes the robot left to nodes it approached (section II-B).
 
-    Candidates are the winner s1, its neighbours, and the previous winner s2.
-    Node n's change of distance is Delta_n = |x_t - w_n| - |x_{t-1} - w_n|: it was
-    left (activity decreased) if Delta_n > 0 and approached if Delta_n < 0. Each
-    edge a -> b with a left and b approached gets the share
-    frac_ab = Delta_a (-Delta_b) / sum of such products, the winner pair s2 -> s1
-    included (its edge is created if missing). If no pair has a positive share
+    Candidates are the winner s1, its neighbours, and the previous winner s2. Node
+    n's activity is a Gaussian of its distance to the input,
+    a_n(x) = exp(-|x - w_n|^2 / (2 sigma^2)), sigma the insertion threshold theta;
+    its change is Delta_n = a_n(x_{t-1}) - a_n(x_t): it was left (activity
+    decreased) if Delta_n > 0 and approached if Delta_n < 0. Each edge a -> b with
+    a left and b approached gets the share frac_ab = Delta_a (-Delta_b) / sum of
+    such products ("based on the extent the previous node's activity decreased and
+    the current node's activity increased"), the winner pair s2 -> s1 included (its
+    edge is created if missing). A node far from both readings (such as the other
+    side of a teleporter) has activity near 0 at both and gets no share; with raw
+    distances it changed by about a step and took a share. If no pair has a positive
+    share
     the winner edge gets the full update.
     """
     nc = 0
@@ -273,8 +296,11 @@ def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, W, adj, adj_edge, de
     if not has_s2:
         cand[nc] = s2
         nc += 1
+    inv = 1.0 / (2.0 * sigma * sigma) if sigma > 0.0 else 0.0
     for k in range(nc):
-        delta_d[k] = _dist(W, cand[k], x) - _dist(W, cand[k], prev_x)
+        d_now = _dist(W, cand[k], x)
+        d_before = _dist(W, cand[k], prev_x)
+        delta_d[k] = math.exp(-d_before * d_before * inv) - math.exp(-d_now * d_now * inv)
     total = _share_pairs(cand, nc, delta_d, s1, s2, 0.0, motor, beta_m, adj, adj_edge, degree,
                          ends, eid, exp, mv, age, edge_dirty, counts)
     if total <= 0.0:

@@ -49,13 +49,18 @@ class SensorimotorGraph:
             getattr(self, name).setflags(write=False)
 
     @classmethod
-    def from_edges(cls, nodes, edges, experience, motors) -> SensorimotorGraph:
+    def from_edges(cls, nodes, edges, experience, motors, *,
+                   min_share: float = 0.0) -> SensorimotorGraph:
         """Build from a learner's undirected edge table.
 
         Parameters
         ----------
         nodes : (N, d); edges : (E, 2) ``[u, v]``; experience : (E, 2)
             ``[exp_uv, exp_vu]``; motors : (E, 2, m) ``[mv_uv, mv_vu]``.
+        min_share : float, default 0
+            A directed edge ``u -> v`` is kept only if its experience is at least
+            ``min_share`` times the largest experience among ``u``'s out-edges (the
+            learner's ``min_share``); with 0, every edge with experience > 0.
 
         Raises
         ------
@@ -76,6 +81,10 @@ class SensorimotorGraph:
         mv = (np.concatenate([motors[:, 0], motors[:, 1]]) if m
               else np.zeros((0, 2)))
         keep = exp > 0
+        if min_share > 0 and keep.any():
+            best = np.zeros(len(nodes))
+            np.maximum.at(best, src, exp)
+            keep &= exp >= min_share * best[src]
         src, dst, exp, mv = src[keep], dst[keep], exp[keep], mv[keep]
         order = np.lexsort((dst, src))  # by source, then target: deterministic rows
         src, dst, exp, mv = src[order], dst[order], exp[order], mv[order]
@@ -86,8 +95,10 @@ class SensorimotorGraph:
 
     @classmethod
     def from_state(cls, state: TGNGState) -> SensorimotorGraph:
-        """Build from a learner state (:meth:`tgng.learner.TGNG.get_state`)."""
-        return cls.from_edges(state.nodes, state.edges, state.experience, state.motors)
+        """Build from a learner state (:meth:`tgng.learner.TGNG.get_state`), with the
+        learner's ``min_share``."""
+        return cls.from_edges(state.nodes, state.edges, state.experience, state.motors,
+                              min_share=float(state.params.get("min_share", 0.0)))
 
     @property
     def n_nodes(self) -> int:

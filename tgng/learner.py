@@ -14,10 +14,12 @@ from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFit
 from tgng.graph import SensorimotorGraph
 from tgng.state import MAX_COUNT, MAX_VALUE, StateChanges, TGNGState
 
-__all__ = ["TGNG", "ASSOCIATIONS"]
+__all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 
 #: Association modes: the winner edge only, or all trajectory edges.
 ASSOCIATIONS = ("winner", "trajectory")
+#: What an edge's age counts: steps its node wins, or changes of winner.
+AGEING = ("steps", "transitions")
 
 
 class TGNG:
@@ -33,9 +35,9 @@ class TGNG:
     theta : float or "auto", default 0.4
         :math:`\theta_\epsilon`, the insertion threshold on the global error, in
         sensor units. The paper uses .4 for (x, y) and 5 for distance sensors.
-        ``"auto"`` sets it online to ``auto_factor`` times the running mean of
-        the change of input between consecutive readings (the paper's first open
-        challenge).
+        ``"auto"`` sets it online to ``auto_factor`` times the running geometric
+        mean of the change of input between consecutive readings (the paper's first
+        open challenge).
     delta : float, default 0.3
         :math:`\delta`, the leak of the low-pass filter on the error (eq. 1), in
         (0, 1].
@@ -55,7 +57,23 @@ class TGNG:
         map was sparse, which no single motor vector can follow once nodes have
         grown between their ends. None keeps every edge forever.
     auto_factor : float, default 0.8
-        With ``theta="auto"``: threshold per unit of mean input change.
+        With ``theta="auto"``: threshold per unit of the geometric mean input change.
+    ageing : {"steps", "transitions"}, default "steps"
+        What ``max_age`` counts: every step the winner's edges age by one
+        (``"steps"``, GNG step 4 as written), or only on the steps where the winner
+        changes (``"transitions"``), so that an age counts cells crossed, not readings:
+        the same whatever the step length or sampling rate.
+    min_share : float, default 0.0
+        Edge confidence at planning: an out-edge u -> v is traversable only if its
+        experience exp_uv is at least ``min_share`` times the largest experience among
+        the out-edges of u. An edge laid by a single noisy flip of
+        the winner is then ignored while the node's true edges have far more
+        experience; 0 trusts every experienced edge (the paper).
+    adapt : float, default 0.0
+        The rate of GNG step 6, for the winner only: each step (but an
+        insertion) the winner's prototype moves that fraction of the way to the input,
+        so with noisy readings it settles at the mean of the readings it wins rather
+        than at the reading that made it. 0 keeps prototypes where they were inserted.
 
     Attributes
     ----------
@@ -142,6 +160,9 @@ class TGNG:
         association: str = "winner",
         max_age: int | None = 50,
         auto_factor: float = 0.8,
+        ageing: str = "steps",
+        min_share: float = 0.0,
+        adapt: float = 0.0,
     ) -> None:
         self.theta = theta
         self.delta = delta
@@ -149,6 +170,9 @@ class TGNG:
         self.association = association
         self.max_age = max_age
         self.auto_factor = auto_factor
+        self.ageing = ageing
+        self.min_share = min_share
+        self.adapt = adapt
 
     # ---------------------------------------------------------------- params
     @classmethod
@@ -203,6 +227,12 @@ class TGNG:
         if not (isinstance(self.auto_factor, Real) and not isinstance(self.auto_factor, bool)
                 and math.isfinite(self.auto_factor) and self.auto_factor > 0):
             raise bad(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
+        if self.ageing not in AGEING:
+            raise bad(f"ageing must be one of {AGEING}, got {self.ageing!r}")
+        for name in ("min_share", "adapt"):
+            v = getattr(self, name)
+            if not (isinstance(v, Real) and not isinstance(v, bool) and 0 <= v <= 1):
+                raise bad(f"{name} must be in [0, 1], got {v!r}")
 
     # --------------------------------------------------------------- learning
     def fit(self, sensors, motors, resets=None) -> TGNG:
@@ -297,7 +327,8 @@ class TGNG:
         while start < X.shape[0]:
             done, code = _k.learn(
                 X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
-                self.association == "trajectory", max_age,
+                self.association == "trajectory", max_age, self.ageing == "transitions",
+                float(self.adapt),
                 self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,
                 self._exp, self._mv, self._age, self._counts, self._scalars, self._prev,
                 self._prev_x, self._node_dirty, self._edge_dirty, self._cand, self._delta_d,
@@ -473,7 +504,7 @@ class TGNG:
         """The learned map as an immutable graph of traversable directed edges."""
         self._check_fitted()
         return SensorimotorGraph.from_edges(self.nodes_, self.edges_, self.experience_,
-                                            self.motors_)
+                                            self.motors_, min_share=float(self.min_share))
 
     # ------------------------------------------------------ export / restore
     def get_state(self) -> TGNGState:
