@@ -36,8 +36,8 @@ from tgng.world.env import (
 )
 from tgng.world.maze import Maze
 
-__all__ = ["MAX_STEPS", "Episode", "MapScore", "SeedResult", "run_episode", "score_map",
-           "run_seed", "evaluate", "summarize"]
+__all__ = ["MAX_STEPS", "step_limit", "Episode", "MapScore", "SeedResult", "run_episode",
+           "score_map", "run_seed", "evaluate", "summarize"]
 
 #: Default step limit of one closed-loop run (about 7 times the longest optimal
 #: path of the shipped mazes at the default step length).
@@ -283,6 +283,12 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
     )
 
 
+def step_limit(step_length: float) -> int:
+    """The step limit of a goal-directed run: :data:`MAX_STEPS` at the default step length,
+    scaled so that the robot may walk the same distance (500 blocks) at any step length."""
+    return max(1, round(MAX_STEPS * STEP_LENGTH / step_length))
+
+
 @dataclass
 class SeedResult:
     """One seed: a map learned for ``steps`` steps and its score."""
@@ -302,14 +308,18 @@ class SeedResult:
 def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int] = 100_000,
              seed: int = 0, noise: float = 0.0, learner: dict | None = None,
              mode: str = "weighted", constraints: Constraints | None = None,
-             gamma: float = GAMMA, max_steps: int = MAX_STEPS,
+             gamma: float = GAMMA, max_steps: int | None = None,
              step_length: float = STEP_LENGTH) -> list[SeedResult]:
     """Explore and learn with one seed, scoring the map after each of ``steps``.
 
     ``steps`` may be a list of checkpoints (increasing); the map is learned once,
     continuing from one checkpoint to the next. ``learner`` holds TGNG parameters.
+    ``max_steps`` is the step limit of a goal-directed run; by default
+    :func:`step_limit` of the step length, the same distance at any step length.
     Returns one :class:`SeedResult` per checkpoint.
     """
+    if max_steps is None:
+        max_steps = step_limit(step_length)
     checkpoints = [steps] if isinstance(steps, int) else list(steps)
     increasing = all(b > a for a, b in zip(checkpoints, checkpoints[1:], strict=False))
     if not increasing or checkpoints[0] < 1:
