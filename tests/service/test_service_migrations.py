@@ -46,7 +46,7 @@ def test_check_detects_drift(empty_database_url: str) -> None:
     try:
         db.upgrade(engine)
         with engine.begin() as conn:
-            conn.exec_driver_sql("DROP TABLE edges")
+            conn.exec_driver_sql("DROP TABLE nodes")  # (edges: the view routing_edges needs it)
         with pytest.raises(Exception, match="New upgrade operations detected"):
             db.check(engine)
     finally:
