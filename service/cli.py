@@ -1,21 +1,77 @@
-"""The ``tgng serve`` and ``tgng explore`` subcommands (wired into tgng.cli)."""
+"""The `tgng serve` and `tgng explore` subcommands; their module imports nothing optional."""
 
 import argparse
+import errno
+import http.client
+import importlib.util
 import os
-import sys
+import re
+import socket
+import threading
 import time
 from typing import Any
 
+from tgng.cli import DEFAULT_THETA, CLIError, integer
+from tgng.cli import maze as maze_layout
+from tgng.cli import theta as theta_value
+from tgng.world import SENSORS
+
 DEFAULT_URL = "http://127.0.0.1:8000"
+EXTRA = "pip install 'tgng[service]'"
+# What the service extra installs that each command imports.
+SERVE_MODULES = (
+    "fastapi",
+    "pydantic",
+    "pydantic_settings",
+    "sqlalchemy",
+    "alembic",
+    "uvicorn",
+    "orjson",
+)
+EXPLORE_MODULES = ("httpx",)
+LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
+
+
+def missing_modules(modules: tuple[str, ...]) -> list[str]:
+    """The modules of ``modules`` that cannot be imported (found without importing them)."""
+    missing = []
+    for name in modules:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            missing.append(name)
+    return missing
+
+
+def require_extra(modules: tuple[str, ...]) -> None:
+    """Raise a one-line CLIError naming the extra to install if any of ``modules`` is missing."""
+    missing = missing_modules(modules)
+    if missing:
+        raise CLIError(f"needs the service extra (missing: {', '.join(missing)}): {EXTRA}")
+
+
+def _needs(modules: tuple[str, ...]) -> str:
+    """A note for a command's help when its extra is missing."""
+    return f" (needs: {EXTRA})" if missing_modules(modules) else ""
+
+
+def _url(text: str) -> str:
+    """Argparse type: an http(s) URL."""
+    if not re.match(r"https?://[^/\s]+", text):
+        raise argparse.ArgumentTypeError(f"expected an http:// or https:// URL, got {text!r}")
+    return text.rstrip("/")
 
 
 def add_serve_parser(subparsers: Any) -> None:
-    """``tgng serve``: run the map service with uvicorn."""
+    """Register `tgng serve`: run the map service with uvicorn."""
     p = subparsers.add_parser(
         "serve",
-        help="run the map service (REST API, OpenAPI at /docs)",
+        help="run the map service (REST API, OpenAPI at /docs)" + _needs(SERVE_MODULES),
         description="Run the map service. The database is migrated to the newest schema before "
-        "the workers start. Default: a SQLite file tgng.sqlite in the working directory.",
+        "the workers start; the address is printed once the service answers. Default: a SQLite "
+        "file tgng.sqlite in the working directory. Needs the service extra: " + EXTRA + ".",
     )
     p.add_argument(
         "--database-url",
@@ -24,84 +80,217 @@ def add_serve_parser(subparsers: Any) -> None:
         "(default: $TGNG_DATABASE_URL or sqlite:///./tgng.sqlite)",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8000, help="port (default: 8000)")
+    p.add_argument("--port", type=integer(1, 65535), default=8000, help="port (default: 8000)")
     p.add_argument(
         "--workers",
-        type=int,
+        type=integer(1),
         default=1,
-        help="worker processes (default: 1; use PostgreSQL for >1)",
+        help="worker processes (default: 1). Several workers answer reads in parallel on either "
+        "backend; on SQLite their ingests queue (one writer per database)",
     )
-    p.add_argument("--log-level", default="info", help="uvicorn log level (default: info)")
+    p.add_argument(
+        "--log-level", choices=LOG_LEVELS, default="info", help="uvicorn log level (default: info)"
+    )
     p.set_defaults(func=cmd_serve)
+
+
+def _one_line(text: str) -> str:
+    """``text`` with its line breaks and runs of spaces collapsed."""
+    return " ".join(text.split())
+
+
+def _shown_url(url: str) -> str:
+    """A database URL as it may be printed: without its password."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # not a URL at all: nothing to hide
+        return url
+
+
+def _settings() -> Any:
+    """The service settings, or a one-line CLIError naming the bad environment variable."""
+    from pydantic import ValidationError
+
+    from service.config import get_settings
+
+    get_settings.cache_clear()
+    try:
+        return get_settings()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        name = "TGNG_" + "_".join(str(p) for p in err["loc"]).upper()
+        raise CLIError(f"bad setting {name}: {err['msg']}", status=2) from exc
+
+
+def _migrate(settings: Any) -> str:
+    """Bring the database to the newest schema; return its URL as printed. One line on failure."""
+    from alembic.util import CommandError
+    from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+
+    from service.storage import db
+
+    shown = _shown_url(settings.database_url)
+    try:
+        engine = db.make_engine(settings)
+        try:
+            db.prepare_schema(engine, settings)
+        finally:
+            engine.dispose()
+    except db.SchemaOutdatedError as exc:
+        raise CLIError(_one_line(str(exc))) from exc
+    except (SQLAlchemyError, CommandError, ImportError) as exc:
+        cause = exc.orig if isinstance(exc, DBAPIError) else exc
+        reason = _one_line(str(cause).split("(Background on this error")[0]) or type(cause).__name__
+        raise CLIError(
+            f"cannot open the database {shown}: {reason} "
+            "(check --database-url or $TGNG_DATABASE_URL)"
+        ) from exc
+    return shown
+
+
+def _check_port(host: str, port: int) -> None:
+    """Fail in one line, before uvicorn tries, if ``host:port`` cannot be listened on."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise CLIError(f"cannot listen on {host!r}: {exc.strerror} (check --host)", 2) from exc
+    for family, kind, proto, _, address in infos:
+        with socket.socket(family, kind, proto) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+            if family == socket.AF_INET6:
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            try:
+                sock.bind(address)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise CLIError(
+                        f"port {port} on {host} is already in use (another tgng serve?): "
+                        "stop that server or pass another --port"
+                    ) from exc
+                raise CLIError(
+                    f"cannot listen on {host}:{port}: {exc.strerror} (check --host and --port)"
+                ) from exc
+
+
+def _print_when_answering(host: str, port: int, line: str) -> threading.Event:
+    """Print ``line`` once GET /health answers 200 on ``host:port``; set the event to give up."""
+    stop = threading.Event()
+    target = {"": "127.0.0.1", "0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+
+    def poll() -> None:
+        while not stop.is_set():
+            conn = http.client.HTTPConnection(target, port, timeout=2)
+            try:
+                conn.request("GET", "/health")
+                if conn.getresponse().status == 200:
+                    print(line, flush=True)
+                    return
+            except (OSError, http.client.HTTPException):
+                pass  # not listening (or not answering) yet
+            finally:
+                conn.close()
+            stop.wait(0.1)
+
+    threading.Thread(target=poll, name="tgng-serve-ready", daemon=True).start()
+    return stop
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """Migrate the database once, then start uvicorn on the app factory."""
+    require_extra(SERVE_MODULES)
     import uvicorn
-
-    from service.config import get_settings
-    from service.storage import db
 
     if args.database_url:
         os.environ["TGNG_DATABASE_URL"] = args.database_url  # read by every worker's settings
-    get_settings.cache_clear()
-    settings = get_settings()
-    if args.workers < 1:
-        print("--workers must be >= 1", file=sys.stderr)
-        return 2
-    engine = db.make_engine(settings)
-    try:
-        db.prepare_schema(engine, settings)
-    except db.SchemaOutdatedError as exc:
-        print(f"tgng serve: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        engine.dispose()
-    backend = engine.url.render_as_string(hide_password=True)
-    print(
-        f"tgng serve: http://{args.host}:{args.port} (API docs at /docs), database {backend}, "
+    shown = _migrate(_settings())
+    _check_port(args.host, args.port)
+    url = f"http://{f'[{args.host}]' if ':' in args.host else args.host}:{args.port}"
+    stop = _print_when_answering(
+        args.host,
+        args.port,
+        f"tgng serve: {url} answers (API docs at {url}/docs), database {shown}, "
         f"{args.workers} worker(s)",
-        flush=True,
     )
-    uvicorn.run(
-        "service.main:create_app",
-        factory=True,
-        host=args.host,
-        port=args.port,
-        workers=args.workers,
-        log_level=args.log_level,
-    )
+    try:
+        uvicorn.run(
+            "service.main:create_app",
+            factory=True,
+            host=args.host,
+            port=args.port,
+            workers=args.workers,
+            log_level=args.log_level,
+        )
+    finally:
+        stop.set()
     return 0
 
 
 def add_explore_parser(subparsers: Any) -> None:
-    """``tgng explore``: drive the service with the simulator."""
+    """Register `tgng explore`: drive a running service with the simulator."""
     p = subparsers.add_parser(
         "explore",
-        help="explore a simulated maze, stream it to the service, then plan and drive to goals",
+        help="explore a simulated maze, stream it to the service, then plan and drive to goals"
+        + _needs(EXPLORE_MODULES),
         description="Explore a maze at random with the simulator, post the readings to a "
-        "running service in batches (resuming exactly after a lost answer), then plan from the "
-        "robot's position to the maze's test locations and drive to the first by /act.",
+        "running service (tgng serve) in batches (resuming exactly after a lost answer), then "
+        "plan from the robot's position to the maze's test locations and drive to the first by "
+        "/act. Needs the service extra: " + EXTRA + ".",
     )
-    p.add_argument("--url", default=DEFAULT_URL, help=f"service URL (default: {DEFAULT_URL})")
-    p.add_argument("--maze", default="teleport", help="empty, maze, teleport or a layout file")
-    p.add_argument("--sensor", choices=("xy", "distance"), default="xy", help="default: xy")
-    p.add_argument("--steps", type=int, default=100_000, help="readings (default: 100000)")
-    p.add_argument("--batch", type=int, default=10_000, help="readings per request (10000)")
-    p.add_argument("--seed", type=int, default=0, help="exploration seed (default: 0)")
-    p.add_argument("--theta", default=None, help="TGNG theta (default: 0.4 xy, 5 distance)")
-    p.add_argument("--map-id", type=int, default=None, help="continue this map instead")
-    p.add_argument("--goals", type=int, default=3, help="goals to plan to (default: 3)")
-    p.add_argument("--drive-steps", type=int, default=400, help="/act steps at most (400)")
+    p.add_argument(
+        "--url", type=_url, default=DEFAULT_URL, help=f"service URL (default: {DEFAULT_URL})"
+    )
+    p.add_argument(
+        "--maze",
+        type=maze_layout,
+        default="teleport",
+        help="empty, maze, teleport or a layout file (default: teleport)",
+    )
+    p.add_argument("--sensor", choices=SENSORS, default="xy", help="default: xy")
+    p.add_argument("--steps", type=integer(1), default=100_000, help="readings (default: 100000)")
+    p.add_argument(
+        "--batch", type=integer(1), default=10_000, help="readings per request (default: 10000)"
+    )
+    p.add_argument("--seed", type=integer(0), default=0, help="exploration seed (default: 0)")
+    p.add_argument(
+        "--theta",
+        type=theta_value,
+        default=None,
+        help="TGNG theta, a number > 0 or 'auto' (default: 0.4 xy, 5 distance)",
+    )
+    p.add_argument("--map-id", type=integer(1), default=None, help="continue this map instead")
+    p.add_argument("--goals", type=integer(0), default=3, help="goals to plan to (default: 3)")
+    p.add_argument(
+        "--drive-steps", type=integer(0), default=400, help="/act steps at most (default: 400)"
+    )
     p.set_defaults(func=cmd_explore)
 
 
+def _problem(r: Any) -> str:
+    """A service error answer in one line: its problem code and detail, or its text cut short."""
+    try:
+        body = r.json()
+    except ValueError:
+        body = None
+    if isinstance(body, dict) and ("code" in body or "detail" in body):
+        return _one_line(f"{body.get('code', '')}: {body.get('detail', '')}").strip(": ")
+    text = _one_line(r.text)
+    return text if len(text) <= 200 else text[:200] + " ..."
+
+
 def _check(r: Any) -> dict:
+    """The JSON body of a successful answer; a one-line CLIError for any other."""
+    where = f"{r.request.method} {r.request.url.path}"
     if r.status_code >= 400:
-        raise SystemExit(
-            f"tgng explore: {r.request.method} {r.request.url}: {r.status_code} {r.text}"
-        )
-    return r.json()
+        raise CLIError(f"{where}: {r.status_code} {r.reason_phrase}: {_problem(r)}")
+    try:
+        return r.json()
+    except ValueError:
+        raise CLIError(
+            f"{where}: the answer is not JSON; is {r.request.url.host}:"
+            f"{r.request.url.port} a tgng service?"
+        ) from None
 
 
 def _observations(tr: Any, lo: int, hi: int) -> list[dict]:
@@ -117,85 +306,102 @@ def _observations(tr: Any, lo: int, hi: int) -> list[dict]:
 
 def cmd_explore(args: argparse.Namespace) -> int:
     """Create (or continue) a map, stream an exploration into it, plan and drive."""
+    require_extra(EXPLORE_MODULES)
     import httpx
+
+    try:
+        with httpx.Client(base_url=args.url, timeout=300) as c:
+            return _explore(c, args)
+    except httpx.ConnectError as exc:
+        reason = re.sub(r"^\[Errno -?\d+\] ", "", _one_line(str(exc))) or "no answer"
+        raise CLIError(
+            f"no service answers at {args.url} ({reason}): start one with `tgng serve` "
+            "or pass --url"
+        ) from exc
+    except httpx.TimeoutException as exc:
+        raise CLIError(f"{args.url} did not answer in time ({type(exc).__name__})") from exc
+    except httpx.HTTPError as exc:
+        raise CLIError(f"{args.url}: {_one_line(str(exc)) or type(exc).__name__}") from exc
+
+
+def _explore(c: Any, args: argparse.Namespace) -> int:
+    """The body of `tgng explore`, on an open httpx client."""
     import numpy as np
 
     from tgng.world import Maze, MazeEnv, explore
 
     maze = Maze.load(args.maze)
-    with httpx.Client(base_url=args.url, timeout=300) as c:
-        _check(c.get("/health"))
-        if args.map_id is None:
-            theta: Any = args.theta or (0.4 if args.sensor == "xy" else 5.0)
-            theta = theta if theta == "auto" else float(theta)
-            dim = 2 if args.sensor == "xy" else 8
-            body = {
-                "name": f"{args.maze}-{args.sensor}-seed{args.seed}",
-                "sensor_dim": dim,
-                "params": {"theta": theta},
-            }
-            m = _check(c.post("/v1/maps", json=body))
-            print(f"created map {m['id']} ({m['name']})")
-        else:
-            m = _check(c.get(f"/v1/maps/{args.map_id}"))
-        map_id = m["id"]
-        print(f"exploring {args.maze} for {args.steps:,} steps (seed {args.seed}) ...", flush=True)
-        tr = explore(maze, args.steps, sensor=args.sensor, seed=args.seed)
-        steps = m["steps"]
-        t0, sent = time.perf_counter(), 0
-        while sent < args.steps:
-            hi = min(sent + args.batch, args.steps)
-            body = {"observations": _observations(tr, sent, hi), "expected_steps": steps}
-            if sent == 0 and steps:
-                body["observations"][0]["reset"] = True  # a new episode on an existing map
-            r = c.post(f"/v1/maps/{map_id}/observations", json=body)
-            if r.status_code == 409:  # another client moved the map on: resume from its count
-                steps = r.json()["current_steps"]
-                continue
-            res = _check(r)
-            steps, sent = res["steps"], hi
-            rate = sent / (time.perf_counter() - t0)
-            print(
-                f"  version {res['version']}: {res['steps']:,} steps, {res['nodes']} nodes, "
-                f"{res['edges']} edges ({rate:,.0f} obs/s)",
-                flush=True,
-            )
-        env = MazeEnv(maze, sensor=args.sensor)
-        here = tr.sensors[-1].tolist()
-        goals = maze.evaluation_locations()[: args.goals]
-        for g in goals:
-            goal_sensor = env.observe(g).tolist()
-            r = c.post(
-                f"/v1/maps/{map_id}/plan",
-                json={"start": {"sensor": here}, "goal": {"sensor": goal_sensor}},
-            )
-            where = f"({tr.positions[-1][0]:.2f}, {tr.positions[-1][1]:.2f}) -> ({g[0]}, {g[1]})"
-            if r.status_code == 422 and r.json().get("code") == "unreachable":
-                print(f"plan {where}: unreachable ({r.json()['reason']})")
-                continue
-            p = _check(r)
-            print(
-                f"plan {where}: {p['hops']} hops, length {p['length']:.2f} blocks, "
-                f"cost {p['cost']:.3f}, nodes {p['nodes'][:8]}{' ...' if p['hops'] > 7 else ''}"
-            )
-        if len(goals) and args.drive_steps > 0:
-            obs, _ = env.reset(options={"position": tr.positions[-1]})
-            goal_sensor = env.observe(goals[0]).tolist()
-            for k in range(1, args.drive_steps + 1):
-                a = _check(
-                    c.post(
-                        f"/v1/maps/{map_id}/act",
-                        json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}},
-                    )
+    _check(c.get("/health"))
+    if args.map_id is None:
+        theta = DEFAULT_THETA[args.sensor] if args.theta is None else args.theta
+        dim = 2 if args.sensor == "xy" else 8
+        body = {
+            "name": f"{args.maze}-{args.sensor}-seed{args.seed}",
+            "sensor_dim": dim,
+            "params": {"theta": theta},
+        }
+        m = _check(c.post("/v1/maps", json=body))
+        print(f"created map {m['id']} ({m['name']})")
+    else:
+        m = _check(c.get(f"/v1/maps/{args.map_id}"))
+    map_id = m["id"]
+    print(f"exploring {args.maze} for {args.steps:,} steps (seed {args.seed}) ...", flush=True)
+    tr = explore(maze, args.steps, sensor=args.sensor, seed=args.seed)
+    steps = m["steps"]
+    t0, sent = time.perf_counter(), 0
+    while sent < args.steps:
+        hi = min(sent + args.batch, args.steps)
+        body = {"observations": _observations(tr, sent, hi), "expected_steps": steps}
+        if sent == 0 and steps:
+            body["observations"][0]["reset"] = True  # a new episode on an existing map
+        r = c.post(f"/v1/maps/{map_id}/observations", json=body)
+        if r.status_code == 409:  # another client moved the map on: resume from its count
+            steps = r.json()["current_steps"]
+            continue
+        res = _check(r)
+        steps, sent = res["steps"], hi
+        rate = sent / (time.perf_counter() - t0)
+        print(
+            f"  version {res['version']}: {res['steps']:,} steps, {res['nodes']} nodes, "
+            f"{res['edges']} edges ({rate:,.0f} obs/s)",
+            flush=True,
+        )
+    env = MazeEnv(maze, sensor=args.sensor)
+    here = tr.sensors[-1].tolist()
+    goals = maze.evaluation_locations()[: args.goals]
+    for g in goals:
+        goal_sensor = env.observe(g).tolist()
+        r = c.post(
+            f"/v1/maps/{map_id}/plan",
+            json={"start": {"sensor": here}, "goal": {"sensor": goal_sensor}},
+        )
+        where = f"({tr.positions[-1][0]:.2f}, {tr.positions[-1][1]:.2f}) -> ({g[0]}, {g[1]})"
+        if r.status_code == 422 and r.json().get("code") == "unreachable":
+            print(f"plan {where}: unreachable ({r.json()['reason']})")
+            continue
+        p = _check(r)
+        print(
+            f"plan {where}: {p['hops']} hops, length {p['length']:.2f} blocks, "
+            f"cost {p['cost']:.3f}, nodes {p['nodes'][:8]}{' ...' if p['hops'] > 7 else ''}"
+        )
+    if len(goals) and args.drive_steps > 0:
+        obs, _ = env.reset(options={"position": tr.positions[-1]})
+        goal_sensor = env.observe(goals[0]).tolist()
+        for k in range(1, args.drive_steps + 1):
+            a = _check(
+                c.post(
+                    f"/v1/maps/{map_id}/act",
+                    json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}},
                 )
-                if a["at_goal"]:
-                    pos = env.position
-                    print(
-                        f"drive to ({goals[0][0]}, {goals[0][1]}) by /act: at the goal node "
-                        f"after {k - 1} moves, at ({pos[0]:.2f}, {pos[1]:.2f})"
-                    )
-                    break
-                obs, *_ = env.step(np.asarray(a["motor"]))
-            else:
-                print(f"drive: not at the goal after {args.drive_steps} moves")
+            )
+            if a["at_goal"]:
+                pos = env.position
+                print(
+                    f"drive to ({goals[0][0]}, {goals[0][1]}) by /act: at the goal node "
+                    f"after {k - 1} moves, at ({pos[0]:.2f}, {pos[1]:.2f})"
+                )
+                break
+            obs, *_ = env.step(np.asarray(a["motor"]))
+        else:
+            print(f"drive: not at the goal after {args.drive_steps} moves")
     return 0
