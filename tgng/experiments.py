@@ -32,6 +32,7 @@ from tgng.cli import (
     add_learning_arguments,
     format_table,
     learning_options,
+    number,
     run_seeds,
 )
 from tgng.evaluation import SeedResult, summarize
@@ -162,6 +163,14 @@ def _build() -> dict[str, Experiment]:
 
 #: Every experiment by name, in the order ``all`` runs them.
 EXPERIMENTS: dict[str, Experiment] = _build()
+#: The order ``tgng experiment --help`` lists them in: the paper's figures and table.
+FIGURE_ORDER = ("fig3", "fig4", "fig5", "table1", "fig6", "fig7", "fig8", "fig9", "fig10", "auto")
+
+
+def _in_figure_order() -> list[str]:
+    """The names of :data:`EXPERIMENTS` in :data:`FIGURE_ORDER` (any others last)."""
+    return ([n for n in FIGURE_ORDER if n in EXPERIMENTS]
+            + [n for n in EXPERIMENTS if n not in FIGURE_ORDER])
 
 
 def _scaled(steps: tuple[int, ...], scale: float) -> list[int]:
@@ -395,16 +404,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def _scale(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError("must be a number > 0")
-    return value
+_scale = number(0)  # a finite number > 0, with a readable message otherwise
 
 
 def add_parser(subparsers) -> None:
     """Register ``tgng experiment`` (called by :func:`tgng.cli.build_parser`)."""
-    lines = [f"  {e.name:<7} {e.title}" for e in EXPERIMENTS.values()]
+    names = _in_figure_order()
+    lines = [f"  {n:<7} {EXPERIMENTS[n].title}" for n in names]
     p = subparsers.add_parser(
         "experiment", help="reproduce a figure or table of section III",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -412,9 +418,10 @@ def add_parser(subparsers) -> None:
                     "per seed and setting, score them on the 72 start-goal pairs, write "
                     "OUT/NAME.csv, OUT/NAME.json and OUT/NAME.png, and print mean ± SD.\n\n"
                     "experiments:\n" + "\n".join(lines)
-                    + "\n  all     every experiment above (shared settings learned once)")
-    p.add_argument("name", choices=[*EXPERIMENTS, "all"], metavar="NAME",
-                   help="one of: " + ", ".join([*EXPERIMENTS, "all"]))
+                    + "\n  all     every experiment above (shared settings learned once; "
+                      "the x,y-only experiments run first)")
+    p.add_argument("name", choices=[*names, "all"], metavar="NAME",
+                   help="one of: " + ", ".join([*names, "all"]))
     p.add_argument("--seeds", type=_positive_int, default=10,
                    help="seeds 0..N-1 per setting (default: 10, as in the paper)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
