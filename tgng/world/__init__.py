@@ -1,4 +1,4 @@
-"""The simulated world: maze layouts, sensors, the robot, and random exploration."""
+"""The simulated world: maze layouts (shipped and generated), sensors, the robot, exploration."""
 
 from tgng.world.env import (
     DISTANCE_SCALE,
@@ -10,20 +10,25 @@ from tgng.world.env import (
     explore,
     sensor_dim,
 )
-from tgng.world.maze import FREE, LAYOUTS, TELEPORTER, WALL, Maze
+from tgng.world.generate import STYLES, aliased_fraction, generate_layout
+from tgng.world.maze import FREE, LAYOUTS, LOCATION_RULES, TELEPORTER, WALL, Maze
 
 __all__ = [
     "DISTANCE_SCALE",
     "FREE",
     "LAYOUTS",
+    "LOCATION_RULES",
     "P_TURN",
     "SENSORS",
     "STEP_LENGTH",
+    "STYLES",
     "TELEPORTER",
     "WALL",
     "Maze",
     "MazeEnv",
     "Trajectory",
+    "aliased_fraction",
     "explore",
+    "generate_layout",
     "sensor_dim",
 ]

@@ -24,19 +24,32 @@ letter must appear exactly twice (a pair) and each teleporter block must have
 exactly one free orthogonal neighbour, its *open side*. Entering a teleporter
 block puts the agent at the centre of the open-side block of its counterpart.
 The outer border must be walls or teleporters so that the agent cannot leave.
+
+A comment line ``; location-rule: spread`` chooses how the nine evaluation
+locations are picked (see :meth:`Maze.evaluation_locations`); without it a layout
+gets the paper's rule (``paper``), as the three shipped layouts do. Generated
+layouts (:func:`tgng.world.generate.generate_layout`) carry ``spread``.
+
+Generated layouts
+-----------------
+:meth:`Maze.load` also accepts ``"generated:STYLE:SEED"`` or
+``"generated:STYLE:SEED:SIZE"`` (e.g. ``"generated:rooms:3"``), the layout that
+:func:`~tgng.world.generate.generate_layout` makes for those arguments.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FREE", "WALL", "TELEPORTER", "Maze", "LAYOUTS"]
+__all__ = ["FREE", "WALL", "TELEPORTER", "Maze", "LAYOUTS", "LOCATION_RULES",
+           "GENERATED_PREFIX", "MIN_LOCATION_SEPARATION"]
 
 FREE = 0
 WALL = 1
@@ -45,7 +58,16 @@ TELEPORTER = 2
 #: Names of the layouts shipped with the package (the paper's three mazes).
 LAYOUTS = ("empty", "maze", "teleport")
 
+#: Rules for the nine evaluation locations (:meth:`Maze.evaluation_locations`).
+LOCATION_RULES = ("paper", "spread")
+#: Prefix of a generated layout's name in :meth:`Maze.load`.
+GENERATED_PREFIX = "generated:"
+#: Least distance, in blocks between block centres, of two locations of the
+#: ``spread`` rule.
+MIN_LOCATION_SEPARATION = 3.0
+
 _ORTHOGONAL = ((-1, 0), (1, 0), (0, -1), (0, 1))  # (d_row, d_col)
+_LOCATION_RULE_LINE = re.compile(r"^;\s*location-rule\s*:\s*(\S*)\s*$")
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,6 +85,9 @@ class Maze:
         The teleporter pairs.
     name : str
         A label (the layout name or file stem).
+    location_rule : {"paper", "spread"}
+        How :meth:`evaluation_locations` picks the nine locations; set by a
+        ``; location-rule:`` line of the layout, ``"paper"`` without one.
 
     Use :meth:`load` or :meth:`from_text` rather than building one by hand.
     """
@@ -71,26 +96,51 @@ class Maze:
     exits: np.ndarray
     pairs: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = ()
     name: str = "maze"
+    location_rule: str = "paper"
+
+    def __post_init__(self) -> None:
+        if self.location_rule not in LOCATION_RULES:
+            raise ValueError(f"location rule must be one of {LOCATION_RULES}, "
+                             f"got {self.location_rule!r}")
 
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, name_or_path: str | Path) -> Maze:
-        """Load a shipped layout by name (see ``LAYOUTS``) or a layout file by path.
+        """Load a shipped layout by name, a generated layout, or a layout file by path.
+
+        ``name_or_path`` is one of ``LAYOUTS``, ``"generated:STYLE:SEED"`` or
+        ``"generated:STYLE:SEED:SIZE"`` (see
+        :func:`~tgng.world.generate.generate_layout`; the maze's name is that
+        string), or the path of a layout file (the maze's name is its stem).
 
         Raises
         ------
         FileNotFoundError
-            If it is neither a shipped layout nor an existing file.
+            If it is neither a shipped layout, nor a generated one, nor an
+            existing file.
         ValueError
-            If the layout is malformed (see :meth:`from_text`).
+            If the layout is malformed (see :meth:`from_text`), or a generated
+            layout's style, seed or size is not valid.
+
+        Examples
+        --------
+        >>> Maze.load("teleport")
+        Maze('teleport', 21x21, free=304, teleporter_pairs=3)
+        >>> Maze.load("generated:rooms:3").location_rule
+        'spread'
         """
         if isinstance(name_or_path, str) and name_or_path in LAYOUTS:
             text = resources.files("tgng.world").joinpath(f"layouts/{name_or_path}.txt").read_text()
             return cls.from_text(text, name=name_or_path)
+        if isinstance(name_or_path, str) and name_or_path.startswith(GENERATED_PREFIX):
+            from tgng.world.generate import parse_generated  # generate imports this module
+
+            return cls.from_text(parse_generated(name_or_path), name=name_or_path)
         path = Path(name_or_path)
         if not path.is_file():
             raise FileNotFoundError(
-                f"no maze layout {str(name_or_path)!r}: not one of {LAYOUTS} and not a file"
+                f"no maze layout {str(name_or_path)!r}: not one of {LAYOUTS}, not "
+                f"'{GENERATED_PREFIX}STYLE:SEED[:SIZE]' and not a file"
             )
         return cls.from_text(path.read_text(), name=path.stem)
 
@@ -103,8 +153,16 @@ class Maze:
         ValueError
             On ragged rows, unknown characters, an open border, a teleporter letter
             that does not appear exactly twice, or a teleporter without exactly one
-            free orthogonal neighbour.
+            free orthogonal neighbour; or on an unknown ``; location-rule:``.
         """
+        location_rule = "paper"
+        for line in text.splitlines():
+            match = _LOCATION_RULE_LINE.match(line.strip())
+            if match:
+                location_rule = match.group(1)
+                if location_rule not in LOCATION_RULES:
+                    raise ValueError(f"unknown location rule {location_rule!r}: "
+                                     f"expected one of {LOCATION_RULES}")
         rows = [line.rstrip("\n") for line in text.splitlines()]
         rows = [r for r in rows if r.strip() and not r.lstrip().startswith(";")]
         if not rows:
@@ -140,7 +198,8 @@ class Maze:
             pairs.append((blocks[0], blocks[1]))
         if not np.any(grid == FREE):
             raise ValueError("the maze has no free block")
-        return cls(grid=grid, exits=exits, pairs=tuple(pairs), name=name)
+        return cls(grid=grid, exits=exits, pairs=tuple(pairs), name=name,
+                   location_rule=location_rule)
 
     # --------------------------------------------------------------- geometry
     @property
@@ -164,12 +223,37 @@ class Maze:
     def evaluation_locations(self) -> np.ndarray:
         """The nine test locations of section III, as block centres, shape (9, 2).
 
-        The left-most, centre and right-most free blocks of the top, centre and
+        Rule ``"paper"`` (:attr:`location_rule`; the shipped layouts): the
+        left-most, centre and right-most free blocks of the top, centre and
         bottom rows that contain a free block, in that order (top-left first).
         The centre row is the free row nearest to the middle row (the upper one on
         a tie); the centre block of a row is its free block nearest to the middle
-        column (the left one on a tie).
+        column (the left one on a tie). On an irregular layout two of these can be
+        one block, or neighbours, or in different components.
+
+        Rule ``"spread"`` (generated layouts): take the largest :meth:`components`
+        component (walking and teleporting; the first one in reading order on a
+        tie) and split its bounding box into 3 x 3 equal regions; for each region
+        in reading order (top-left first), take the block of the component nearest
+        to the region's centre, by Euclidean distance between block indices, among
+        those at least ``MIN_LOCATION_SEPARATION`` blocks from every block already
+        taken (ties go to the first block in reading order). So the nine are
+        distinct, pairwise at least that far apart, and reachable from each other.
+
+        Raises
+        ------
+        ValueError
+            For ``"spread"``, if fewer than nine blocks so far apart exist.
+
+        Examples
+        --------
+        >>> Maze.load("maze").evaluation_locations()[:3]
+        array([[ 1.5, 19.5],
+               [10.5, 19.5],
+               [19.5, 19.5]])
         """
+        if self.location_rule == "spread":
+            return self._spread_locations()
         H, W = self.shape
         free_rows = [r for r in range(H) if np.any(self.grid[r] == FREE)]
         mid_row = min(free_rows, key=lambda r: (abs(r - (H - 1) / 2), r))
@@ -180,6 +264,65 @@ class Maze:
             for c in (cols[0], mid_col, cols[-1]):
                 out.append(self.block_center(r, int(c)))
         return np.array(out)
+
+    def _spread_locations(self) -> np.ndarray:
+        labels = self.components()
+        biggest = 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+        blocks = np.argwhere(labels == biggest)  # reading order
+        low, span = blocks.min(axis=0), np.ptp(blocks, axis=0) + 1  # the bounding box
+        chosen: list[np.ndarray] = []
+        for i in range(3):
+            for j in range(3):
+                target = low + np.array([2 * i + 1, 2 * j + 1]) * span / 6 - 0.5
+                ok = np.ones(len(blocks), dtype=bool)
+                for b in chosen:
+                    ok &= np.hypot(*(blocks - b).T) >= MIN_LOCATION_SEPARATION
+                if not ok.any():
+                    raise ValueError(f"{self.name}: fewer than nine connected free blocks "
+                                     f"{MIN_LOCATION_SEPARATION:g} blocks apart")
+                candidates = blocks[ok]
+                chosen.append(candidates[np.argmin(np.hypot(*(candidates - target).T))])
+        return np.array([self.block_center(int(r), int(c)) for r, c in chosen])
+
+    def components(self, *, teleport: bool = True) -> np.ndarray:
+        """Label the free blocks by the connected part of the maze they are in.
+
+        Two free blocks are connected if the agent can walk from one to the other
+        (orthogonal steps; the diagonal steps of :meth:`optimal_distances` join
+        nothing more, as they need both orthogonal blocks free) and, if
+        ``teleport``, also go through teleporter pairs.
+
+        Returns
+        -------
+        ndarray of int, shape (H, W)
+            0 for walls and teleporters; free blocks numbered 1, 2, ... by
+            component, in the reading order of each component's first block.
+
+        Examples
+        --------
+        >>> tele = Maze.load("teleport")
+        >>> int(tele.components().max()), int(tele.components(teleport=False).max())
+        (1, 1)
+        """
+        from scipy import ndimage
+
+        labels, n = ndimage.label(self.grid == FREE)  # 4-connected, in scan order
+        parent = list(range(n + 1))
+
+        def root(k: int) -> int:
+            while parent[k] != k:
+                parent[k] = parent[parent[k]]
+                k = parent[k]
+            return k
+
+        if teleport:
+            for a, b in self.pairs:
+                ra = root(labels[_open_side(self.grid, a, "?")])
+                rb = root(labels[_open_side(self.grid, b, "?")])
+                parent[max(ra, rb)] = min(ra, rb)
+        roots = np.array([root(k) for k in range(n + 1)])
+        _, first = np.unique(roots[labels], return_inverse=True)  # 0 stays 0: roots[0] = 0
+        return first.reshape(labels.shape)
 
     def optimal_distances(self, source: tuple[float, float]) -> np.ndarray:
         """Approximate shortest path lengths from a position (footnote 4).
@@ -239,11 +382,15 @@ class Maze:
         return f"Maze({self.name!r}, {H}x{W}, free={free}, teleporter_pairs={n_tel})"
 
     def to_text(self) -> str:
-        """The layout as text that :meth:`from_text` reads (teleporter letters renumbered)."""
+        """The layout as text that :meth:`from_text` reads (teleporter letters renumbered).
+
+        A ``; location-rule:`` line comes first unless the rule is ``"paper"``.
+        """
         chars = np.where(self.grid == WALL, "#", ".").astype(object)
         for i, (a, b) in enumerate(self.pairs):
             chars[a] = chars[b] = chr(ord("A") + i)
-        return "\n".join("".join(row) for row in chars) + "\n"
+        head = "" if self.location_rule == "paper" else f"; location-rule: {self.location_rule}\n"
+        return head + "\n".join("".join(row) for row in chars) + "\n"
 
 
 def _center(H: int, row: int, col: int) -> tuple[float, float]:
