@@ -386,8 +386,45 @@ def plot_experiment(exp: Experiment, summaries: list[dict], path: str) -> None:
     plt.close(fig)
 
 
+def cmd_robustness(args: argparse.Namespace) -> int:
+    """``tgng experiment robustness``: the training / held-out protocol (tgng.robustness)."""
+    from tgng import robustness
+
+    learner = dict(args.set)
+    result = robustness.run_protocol(
+        args.split, cases=args.cases.split(",") if args.cases else None, seeds=args.seeds,
+        jobs=args.jobs, n_training=args.layouts, learner=learner, scale=args.scale,
+        log=sys.stderr)
+    result["command"] = " ".join(sys.argv)
+    os.makedirs(args.out, exist_ok=True)
+    base = os.path.join(args.out, f"robustness-{args.split}")
+    with open(base + ".json", "w") as fh:
+        json.dump(result, fh, indent=1, default=str)
+    rows = [row for case in result["cases"].values() for row in case["rows"]]
+    with open(base + ".csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(robustness.format_report(result))
+    print(f"wrote {base}.json, {base}.csv")
+    return 0
+
+
+def _setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` with VALUE read as JSON where it parses (0.3, "auto", null), else text."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
+    if args.name == "robustness":
+        return cmd_robustness(args)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
     t0 = time.perf_counter()
@@ -419,9 +456,11 @@ def add_parser(subparsers) -> None:
                     "OUT/NAME.csv, OUT/NAME.json and OUT/NAME.png, and print mean ± SD.\n\n"
                     "experiments:\n" + "\n".join(lines)
                     + "\n  all     every experiment above (shared settings learned once; "
-                      "the x,y-only experiments run first)")
-    p.add_argument("name", choices=[*names, "all"], metavar="NAME",
-                   help="one of: " + ", ".join([*names, "all"]))
+                      "the x,y-only experiments run first)"
+                    + "\n  robustness  beyond the paper: defaults chosen on training layouts, "
+                      "reported on held-out ones (docs/robustness.md)")
+    p.add_argument("name", choices=[*names, "all", "robustness"], metavar="NAME",
+                   help="one of: " + ", ".join([*names, "all", "robustness"]))
     p.add_argument("--seeds", type=_positive_int, default=10,
                    help="seeds 0..N-1 per setting (default: 10, as in the paper)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
@@ -436,4 +475,16 @@ def add_parser(subparsers) -> None:
                         "interrupted run continues where it stopped (delete the folder after "
                         "changing the library)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG (no matplotlib needed)")
+    r = p.add_argument_group("robustness only")
+    r.add_argument("--split", choices=("held-out", "training"), default="held-out",
+                   help="layouts to run on: the held-out ones (generated seeds 1000-1019 and "
+                        "the paper's) or the training ones (generated seeds 0-99) "
+                        "(default: held-out)")
+    r.add_argument("--cases", default=None, metavar="A,B",
+                   help="cases to run, comma-separated (default: all; see tgng.robustness.CASES)")
+    r.add_argument("--layouts", type=_positive_int, default=100,
+                   help="training layouts to use, seeds 0..N-1 (default: 100)")
+    r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="a TGNG parameter to override, e.g. min_share=0.3 (repeatable; tune "
+                        "on the training split only)")
     p.set_defaults(func=cmd_experiment)
