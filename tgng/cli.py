@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
+from typing import Any, NoReturn
 
 from tgng.controller import MODES
 from tgng.evaluation import MAX_STEPS, SeedResult, run_seed, summarize
@@ -56,7 +57,7 @@ class ArgumentParser(argparse.ArgumentParser):
     Subparsers made by :meth:`add_subparsers` are of this class too.
     """
 
-    def error(self, message: str) -> None:
+    def error(self, message: str) -> NoReturn:
         """Print ``message`` as one line and exit with status 2."""
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
@@ -263,7 +264,7 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seeds run in parallel processes (default: 1)")
 
 
-def learning_options(args: argparse.Namespace) -> dict:
+def learning_options(args: argparse.Namespace) -> dict[str, Any]:
     """Keyword arguments of :func:`tgng.evaluation.run_seed` from parsed options."""
     theta = DEFAULT_THETA[args.sensor] if args.theta is None else args.theta
     return {
@@ -280,7 +281,7 @@ def learning_options(args: argparse.Namespace) -> dict:
     }
 
 
-def check_learner(options: dict) -> None:
+def check_learner(options: dict[str, Any]) -> None:
     """Fail before a long exploration if the learner parameters are not valid.
 
     Parameters
@@ -300,7 +301,7 @@ def check_learner(options: dict) -> None:
         raise CLIError(f"invalid learner parameters: {exc}", status=2) from exc
 
 
-def run_seeds(options: dict, steps: int | Sequence[int], seeds: Sequence[int],
+def run_seeds(options: dict[str, Any], steps: int | Sequence[int], seeds: Sequence[int],
               jobs: int = 1) -> list[list[SeedResult]]:
     """:func:`run_seed` for each seed (in ``jobs`` processes), in seed order.
 
@@ -317,16 +318,18 @@ def run_seeds(options: dict, steps: int | Sequence[int], seeds: Sequence[int],
         return list(pool.map(work, seeds))
 
 
-def _run_one(options: dict, steps, seed: int) -> list[SeedResult]:
+def _run_one(options: dict[str, Any], steps: int | Sequence[int],
+             seed: int) -> list[SeedResult]:
     return run_seed(steps=steps, seed=seed, **options)
 
 
-def format_table(rows: list[tuple[str, dict]], pairs: int = 72) -> str:
+def format_table(rows: list[tuple[str, dict[str, tuple[float, float]]]],
+                 pairs: int = 72) -> str:
     """A text table of mean +- SD figures, one row per labelled summary."""
     head = (f"{'setting':<28} {'success /' + str(pairs):>14} {'path ratio':>13} "
             f"{'nodes':>14} {'edges':>15} {'seconds':>8}")
     lines = [head, "-" * len(head)]
-    def pm(s: dict, key: str, fmt: str) -> str:
+    def pm(s: dict[str, tuple[float, float]], key: str, fmt: str) -> str:
         mean, sd = s[key]
         return f"{mean:{fmt}} ± {sd:{fmt}}"
 
@@ -432,7 +435,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prog = f"tgng {args.command}"
     try:
-        return args.func(args)
+        status: int = args.func(args)  # the command's cmd_* function, set by build_parser
+        return status
     except KeyboardInterrupt:
         if args.debug:
             raise

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tgng.graph import SensorimotorGraph
 from tgng.planner import GAMMA, Constraints, goal_activation
@@ -15,7 +16,8 @@ MODES = ("weighted", "best")
 
 
 @numba.njit(cache=True)
-def motor_kernel(indptr, indices, motor, activation, node, weighted, out):
+def motor_kernel(indptr: np.ndarray, indices: np.ndarray, motor: np.ndarray,
+                 activation: np.ndarray, node: int, weighted: bool, out: np.ndarray) -> bool:
     """Write the motor vector for ``node`` into ``out``; return False if it has no edge.
 
     best: the motor vector of the out-edge to the neighbour of highest activation.
@@ -125,11 +127,11 @@ class Controller:
         self.mode = mode
         self.activation = goal_activation(graph, self.goal, constraints, gamma=gamma)
 
-    def active_node(self, sensor) -> int:
+    def active_node(self, sensor: ArrayLike) -> int:
         """The node nearest to ``sensor``."""
         return self.graph.nearest(sensor)
 
-    def act(self, sensor) -> tuple[int, np.ndarray]:
+    def act(self, sensor: ArrayLike) -> tuple[int, np.ndarray]:
         """``(active node, motor vector)`` for the current reading."""
         node = self.active_node(sensor)
         return node, control_motor(self.graph, self.activation, node, self.mode)

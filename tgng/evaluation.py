@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
@@ -45,9 +46,12 @@ MAX_STEPS = 1000
 
 
 @numba.njit(cache=True)
-def _run_episode(grid, exits, start, sensor, scale, noise, rng, nodes, indptr, indices, motor,
-                 activation, goal, weighted, max_steps, max_step, trace_nodes, trace_motors,
-                 trace_positions):
+def _run_episode(grid: np.ndarray, exits: np.ndarray, start: np.ndarray, sensor: int,
+                 scale: float, noise: float, rng: np.random.Generator, nodes: np.ndarray,
+                 indptr: np.ndarray, indices: np.ndarray, motor: np.ndarray,
+                 activation: np.ndarray, goal: int, weighted: bool, max_steps: int,
+                 max_step: float, trace_nodes: np.ndarray, trace_motors: np.ndarray,
+                 trace_positions: np.ndarray) -> tuple[bool, int, float, float, float]:
     """One closed-loop run; returns (success, moves, walked length, +x walked, L1 walked).
 
     Compiled :class:`~tgng.controller.Controller` plus :class:`~tgng.world.MazeEnv`
@@ -297,16 +301,16 @@ class SeedResult:
     steps: int
     seconds: float
     score: MapScore
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """Flat dict of the figures (JSON-friendly)."""
         return {"seed": self.seed, "steps": self.steps, "seconds": self.seconds,
                 **asdict(self.score), **self.extra}
 
 
 def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int] = 100_000,
-             seed: int = 0, noise: float = 0.0, learner: dict | None = None,
+             seed: int = 0, noise: float = 0.0, learner: dict[str, Any] | None = None,
              mode: str = "weighted", constraints: Constraints | None = None,
              gamma: float = GAMMA, max_steps: int | None = None,
              step_length: float = STEP_LENGTH) -> list[SeedResult]:
@@ -342,7 +346,7 @@ def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int]
 
 
 def evaluate(maze: Maze | str, *, sensor: str = "xy", steps: int = 100_000, seeds: int = 10,
-             **kwargs) -> list[SeedResult]:
+             **kwargs: Any) -> list[SeedResult]:
     """:func:`run_seed` for seeds ``0 .. seeds-1`` at one step count."""
     return [run_seed(maze, sensor=sensor, steps=steps, seed=s, **kwargs)[0] for s in range(seeds)]
 

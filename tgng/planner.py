@@ -230,8 +230,9 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
         # (scipy would read an explicit 0 as "no edge").
         rev = csr_matrix((-np.log(factor[keep]), (graph.indices[keep], graph.sources[keep])),
                          shape=(graph.n_nodes, graph.n_nodes))
-        dist = dijkstra(rev, directed=True, indices=goal)
-        return np.exp(-dist)
+        dist = dijkstra(rev, directed=True, indices=[goal])[0]
+        activation: np.ndarray = np.exp(-dist)
+        return activation
     return _activation_with_effort(graph, goal, factor, cost)
 
 
@@ -302,9 +303,8 @@ def propagate_activity(graph: SensorimotorGraph, goal: int, constraints: Constra
     if not 0.0 < beta_a <= 1.0:
         raise ValueError(f"beta_a must be in (0, 1], got {beta_a!r}")
     factor = propagation_factors(graph, constraints, gamma=gamma)
-    cost = _effort_costs(graph, constraints)
-    if cost is None:
-        cost = 0.0
+    effort = _effort_costs(graph, constraints)
+    cost: np.ndarray | float = 0.0 if effort is None else effort
     significance = np.zeros(graph.n_nodes)
     significance[goal] = 1.0
     if constraints and constraints.avoid_nodes:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tgng.world import _kernels
 from tgng.world.maze import FREE, Maze
@@ -141,7 +143,8 @@ class MazeEnv:
         """The robot's true ``(x, y)`` (a copy)."""
         return self._pos.copy()
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; returns ``(observation, info)``."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -155,7 +158,7 @@ class MazeEnv:
         self._pos = pos.copy()
         return self._observe(), {"position": self.position}
 
-    def step(self, motor):
+    def step(self, motor: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Move by ``motor``; returns ``(obs, reward, terminated, truncated, info)``."""
         if not math.isfinite(self._pos[0]):
             raise RuntimeError("call reset() before step()")
@@ -169,7 +172,7 @@ class MazeEnv:
         info = {"position": self.position, "teleported": bool(teleported)}
         return self._observe(), 0.0, False, False, info
 
-    def observe(self, position) -> np.ndarray:
+    def observe(self, position: ArrayLike) -> np.ndarray:
         """The noiseless reading at any ``position``."""
         out = np.empty(self.observation_dim)
         _kernels.sense(self.maze.grid, np.asarray(position, dtype=float), self._sensor,

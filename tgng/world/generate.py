@@ -44,6 +44,7 @@ import zlib
 
 import numba
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -281,7 +282,7 @@ def corner_contacts(grid: np.ndarray) -> np.ndarray:
     >>> int(corner_contacts(Maze.from_text("####\\n#.##\\n##.#\\n####").grid).sum())
     1
     """
-    open_ = grid != WALL
+    open_: NDArray[np.bool_] = grid != WALL
     a, b, c, d = open_[:-1, :-1], open_[:-1, 1:], open_[1:, :-1], open_[1:, 1:]
     return (a & d & ~b & ~c) | (b & c & ~a & ~d)
 
@@ -307,6 +308,9 @@ def _render(grid: np.ndarray, pairs: list[tuple[tuple[int, int], tuple[int, int]
 
 # ------------------------------------------------------------------- styles
 # Each style draws (grid, teleporter pairs) from ``rng``, or None to draw again.
+_Drawn = tuple[np.ndarray, list[tuple[tuple[int, int], tuple[int, int]]]] | None
+
+
 def _walled(size: int) -> np.ndarray:
     grid = np.full((size, size), WALL, dtype=np.int8)
     grid[1:-1, 1:-1] = FREE
@@ -368,13 +372,13 @@ def _stop_area(size: int) -> float:
     return ROOM_STOP_SHARE * (size - 2) ** 2
 
 
-def _rooms(size: int, rng: np.random.Generator):
+def _rooms(size: int, rng: np.random.Generator) -> _Drawn:
     grid = _walled(size)
     _divide(grid, (1, size - 2, 1, size - 2), rng, _stop_area(size), ROOM_P_STOP)
     return grid, []
 
 
-def _corridors(size: int, rng: np.random.Generator):
+def _corridors(size: int, rng: np.random.Generator) -> _Drawn:
     """Grow corridors 1 or 2 blocks wide, each branching off the side of an earlier one.
 
     A new corridor touches free blocks only where it leaves its parent and, for a
@@ -463,7 +467,7 @@ def _free_run(line: np.ndarray, start: int, step: int) -> int:
     return n
 
 
-def _caves(size: int, rng: np.random.Generator):
+def _caves(size: int, rng: np.random.Generator) -> _Drawn:
     inner = (slice(1, size - 1), slice(1, size - 1))
     wall = np.ones((size, size), dtype=bool)
     wall[inner] = rng.random((size - 2, size - 2)) < CAVE_FILL
@@ -500,9 +504,9 @@ def _caves(size: int, rng: np.random.Generator):
 def _tunnel(wall: np.ndarray, src: np.ndarray, dst: np.ndarray,
             rng: np.random.Generator) -> None:
     """Carve an L-shaped tunnel between the nearest blocks of ``src`` and ``dst``."""
-    dist, k = cKDTree(dst).query(src)
+    dist, nearest = cKDTree(dst).query(src)
     i = int(np.argmin(dist))
-    (r0, c0), (r1, c1) = src[i], dst[k[i]]
+    (r0, c0), (r1, c1) = src[i], dst[np.asarray(nearest)[i]]
     if rng.random() < 0.5:  # rows first, then columns, or the other way round
         wall[min(r0, r1):max(r0, r1) + 1, c0] = False
         wall[r1, min(c0, c1):max(c0, c1) + 1] = False
@@ -529,12 +533,13 @@ def _split(lo: int, hi: int, rng: np.random.Generator, avoid: int | None = None)
     return int(rng.choice(options)) if len(options) else None
 
 
-def _islands(size: int, rng: np.random.Generator):
+def _islands(size: int, rng: np.random.Generator) -> _Drawn:
     grid = _walled(size)
     lo, hi = 1, size - 2
     regions = []
     vertical = rng.random() < 0.5  # the first wall runs down (else across) the layout
     k = _split(lo, hi, rng)
+    assert k is not None, "a layout of at least MIN_SIZE always has room for the first wall"
     previous = None  # the second walls of the two halves do not line up
     for a, b in [(lo, k - 1), (k + ISLAND_WALL, hi)]:
         m = _split(lo, hi, rng, avoid=previous) if rng.random() < ISLAND_P_SPLIT else None
@@ -554,10 +559,10 @@ def _islands(size: int, rng: np.random.Generator):
         links.append((int(a), int(b)))
     pairs = []
     for a, b in links:
-        ends = [_place_teleporter(grid, labels, region, rng) for region in (a, b)]
-        if None in ends:
+        end_a, end_b = [_place_teleporter(grid, labels, region, rng) for region in (a, b)]
+        if end_a is None or end_b is None:
             return None  # no room for a teleporter: draw again
-        pairs.append((ends[0], ends[1]))
+        pairs.append((end_a, end_b))
     return grid, pairs
 
 

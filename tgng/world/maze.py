@@ -205,7 +205,7 @@ class Maze:
     @property
     def shape(self) -> tuple[int, int]:
         """``(H, W)``: rows and columns of blocks."""
-        return self.grid.shape  # type: ignore[return-value]
+        return self.grid.shape
 
     def block_center(self, row: int, col: int) -> np.ndarray:
         """The ``(x, y)`` centre of the block in text row ``row``, column ``col``."""
