@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import networkx as nx
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tgng._tgng_kernel import nearest as _nearest
 
@@ -49,8 +50,8 @@ class SensorimotorGraph:
             getattr(self, name).setflags(write=False)
 
     @classmethod
-    def from_edges(cls, nodes, edges, experience, motors, *,
-                   min_share: float = 0.0) -> SensorimotorGraph:
+    def from_edges(cls, nodes: ArrayLike, edges: ArrayLike, experience: ArrayLike,
+                   motors: ArrayLike, *, min_share: float = 0.0) -> SensorimotorGraph:
         """Build from a learner's undirected edge table.
 
         Parameters
@@ -105,7 +106,7 @@ class SensorimotorGraph:
         """Number of nodes."""
         return len(self.nodes)
 
-    def nearest(self, x) -> int:
+    def nearest(self, x: ArrayLike) -> int:
         """The node whose prototype is nearest to reading ``x`` (Euclidean).
 
         The same winner rule as the learner's (a compiled scan of every node; the
@@ -133,7 +134,7 @@ class SensorimotorGraph:
     @cached_property
     def motor_norm(self) -> np.ndarray:
         """Euclidean norm of each out-edge's motor vector, shape (nnz,) (computed once)."""
-        norm = np.linalg.norm(self.motor, axis=1)
+        norm: np.ndarray = np.linalg.norm(self.motor, axis=1)
         norm.setflags(write=False)
         return norm
 
@@ -141,9 +142,9 @@ class SensorimotorGraph:
         """The positions of node ``i``'s out-edges in ``indices``/``motor``."""
         return slice(int(self.indptr[i]), int(self.indptr[i + 1]))
 
-    def to_networkx(self) -> nx.DiGraph:
+    def to_networkx(self) -> nx.DiGraph[int]:
         """A ``networkx.DiGraph``: node attribute ``prototype``; edge ``motor``, ``experience``."""
-        g = nx.DiGraph()
+        g: nx.DiGraph[int] = nx.DiGraph()
         for i, w in enumerate(self.nodes):
             g.add_node(i, prototype=w.tolist())
         for s, t, mv, e in zip(self.sources, self.indices, self.motor, self.experience,

@@ -8,6 +8,7 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tgng import _tgng_kernel as _k
 from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFittedError
@@ -20,6 +21,16 @@ __all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 ASSOCIATIONS = ("winner", "trajectory")
 #: What an edge's age counts: steps its node wins, or changes of winner.
 AGEING = ("steps", "transitions")
+
+
+def _is_real(v: object) -> bool:
+    """A real number (``numbers.Real``: int, float, numpy scalars, Fraction) but not a bool.
+
+    A function rather than an inline ``isinstance``: for mypy a ``float`` attribute is never
+    a ``Real`` (typeshed does not register float), which would make the checks after it
+    look unreachable, and ``0 < v`` does not type-check for a ``Real``.
+    """
+    return isinstance(v, Real) and not isinstance(v, bool)
 
 
 class TGNG:
@@ -211,12 +222,11 @@ class TGNG:
         if isinstance(self.theta, str):
             if self.theta != "auto":
                 raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
-        elif not (isinstance(self.theta, Real) and not isinstance(self.theta, bool)
-                  and math.isfinite(self.theta) and self.theta > 0):
+        elif not (_is_real(self.theta) and math.isfinite(self.theta) and self.theta > 0):
             raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
         for name in ("delta", "beta_m"):
             v = getattr(self, name)
-            if not (isinstance(v, Real) and not isinstance(v, bool) and 0 < v <= 1):
+            if not (_is_real(v) and 0 < v <= 1):
                 raise bad(f"{name} must be in (0, 1], got {v!r}")
         if self.association not in ASSOCIATIONS:
             raise bad(f"association must be one of {ASSOCIATIONS}, got {self.association!r}")
@@ -224,18 +234,19 @@ class TGNG:
         valid_age = isinstance(age, int) and not isinstance(age, bool) and age >= 1
         if age is not None and not valid_age:
             raise bad(f"max_age must be an integer >= 1 or None, got {self.max_age!r}")
-        if not (isinstance(self.auto_factor, Real) and not isinstance(self.auto_factor, bool)
-                and math.isfinite(self.auto_factor) and self.auto_factor > 0):
+        if not (_is_real(self.auto_factor) and math.isfinite(self.auto_factor)
+                and self.auto_factor > 0):
             raise bad(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
         if self.ageing not in AGEING:
             raise bad(f"ageing must be one of {AGEING}, got {self.ageing!r}")
         for name in ("min_share", "adapt"):
             v = getattr(self, name)
-            if not (isinstance(v, Real) and not isinstance(v, bool) and 0 <= v <= 1):
+            if not (_is_real(v) and 0 <= v <= 1):
                 raise bad(f"{name} must be in [0, 1], got {v!r}")
 
     # --------------------------------------------------------------- learning
-    def fit(self, sensors, motors, resets=None) -> TGNG:
+    def fit(self, sensors: ArrayLike, motors: ArrayLike | None,
+            resets: ArrayLike | None = None) -> TGNG:
         """Forget everything learned, then :meth:`partial_fit` one stream (scikit-learn's
         ``fit``: the same stream always gives the same map)."""
         for name in list(vars(self)):
@@ -243,7 +254,8 @@ class TGNG:
                 delattr(self, name)
         return self.partial_fit(sensors, motors, resets)
 
-    def partial_fit(self, sensors, motors, resets=None) -> TGNG:
+    def partial_fit(self, sensors: ArrayLike, motors: ArrayLike | None,
+                    resets: ArrayLike | None = None) -> TGNG:
         """Learn from a batch of consecutive readings.
 
         Parameters
