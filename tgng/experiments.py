@@ -25,9 +25,11 @@ import sys
 import textwrap
 import time
 from dataclasses import dataclass, field
+from typing import Any, TextIO
 
 from tgng.cli import (
     DEFAULT_THETA,
+    ArgumentParser,
     _positive_int,
     add_learning_arguments,
     format_table,
@@ -68,7 +70,7 @@ class Setting:
     """
 
     label: str
-    options: dict
+    options: dict[str, Any]
     group: str = ""
     x: float | None = None
     steps: tuple[int, ...] = (FINAL,)
@@ -91,7 +93,7 @@ class Experiment:
     xlabel: str = "learning steps"
     panels_by_group: bool = False
     notes: str = ""
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def _xy(theta: float) -> str:
@@ -178,7 +180,8 @@ def _scaled(steps: tuple[int, ...], scale: float) -> list[int]:
     return sorted({max(1, round(s * scale)) for s in steps})
 
 
-def _options(overrides: dict, cache: _Cache | None = None) -> tuple[dict, dict]:
+def _options(overrides: dict[str, Any],
+             cache: _Cache | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """``run_seed`` keyword arguments and their JSON-friendly description.
 
     With a ``cache``, the defaults of ``tgng evaluate`` and the maze layouts are
@@ -223,6 +226,7 @@ class _Cache:
         return self._mazes[name]
 
     def _file(self, key: str) -> str:
+        assert self.folder is not None, "only a cache with a folder keeps files"
         return os.path.join(self.folder, hashlib.sha1(key.encode()).hexdigest() + ".pickle")
 
     def get(self, key: str, steps: list[int]) -> list[list[SeedResult]] | None:
@@ -247,7 +251,7 @@ class _Cache:
 
 def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: int = 1,
                    scale: float = 1.0, plot: bool = True, cache: _Cache | None = None,
-                   log=None) -> dict:
+                   log: TextIO | None = None) -> dict[str, Any]:
     """Run one experiment, write its CSV, JSON and PNG into ``out``; return the JSON payload.
 
     Parameters
@@ -271,7 +275,9 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
     cache = cache if cache is not None else _Cache()
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    rows, summaries, table = [], [], []
+    rows: list[dict[str, Any]] = []
+    summaries: list[dict[str, Any]] = []
+    table: list[tuple[str, dict[str, tuple[float, float]]]] = []
     n = len(exp.settings)
     for i, setting in enumerate(exp.settings, 1):
         options, described = _options(setting.options, cache)
@@ -325,7 +331,7 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
     return payload
 
 
-def plot_experiment(exp: Experiment, summaries: list[dict], path: str) -> None:
+def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str) -> None:
     """Draw the mean ± SD of ``exp.metrics`` into ``path`` (a small PNG).
 
     Raises
@@ -444,7 +450,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 _scale = number(0)  # a finite number > 0, with a readable message otherwise
 
 
-def add_parser(subparsers) -> None:
+def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     """Register ``tgng experiment`` (called by :func:`tgng.cli.build_parser`)."""
     names = _in_figure_order()
     lines = [f"  {n:<7} {EXPERIMENTS[n].title}" for n in names]

@@ -109,7 +109,7 @@ def training_case(case: Case, n_layouts: int, offset: int = 0) -> Case:
     return replace(case, layouts=tuple(training_layouts(n_layouts, offset=offset)))
 
 
-def run_case(case: Case, *, seeds: int = 10, jobs: int = 1, learner: dict | None = None,
+def run_case(case: Case, *, seeds: int = 10, jobs: int = 1, learner: dict[str, Any] | None = None,
              theta: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Learn and score every layout, step length and seed of ``case``; one row each.
 
@@ -169,7 +169,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int = 10,
-                 jobs: int = 1, n_training: int = 100, learner: dict | None = None,
+                 jobs: int = 1, n_training: int = 100, learner: dict[str, Any] | None = None,
                  scale: float = 1.0, log: Any = None) -> dict[str, Any]:
     """Run the named cases (default: all) on the ``"held-out"`` or ``"training"`` layouts.
 
