@@ -279,13 +279,14 @@ def _problem(r: Any) -> str:
     return text if len(text) <= 200 else text[:200] + " ..."
 
 
-def _check(r: Any) -> dict:
+def _check(r: Any) -> dict[str, Any]:
     """The JSON body of a successful answer; a one-line CLIError for any other."""
     where = f"{r.request.method} {r.request.url.path}"
     if r.status_code >= 400:
         raise CLIError(f"{where}: {r.status_code} {r.reason_phrase}: {_problem(r)}")
     try:
-        return r.json()
+        body: dict[str, Any] = r.json()  # every route the explorer calls answers an object
+        return body
     except ValueError:
         raise CLIError(
             f"{where}: the answer is not JSON; is {r.request.url.host}:"
@@ -293,7 +294,7 @@ def _check(r: Any) -> dict:
         ) from None
 
 
-def _observations(tr: Any, lo: int, hi: int) -> list[dict]:
+def _observations(tr: Any, lo: int, hi: int) -> list[dict[str, Any]]:
     return [
         {
             "sensor": tr.sensors[t].tolist(),
@@ -335,7 +336,7 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
     if args.map_id is None:
         theta = DEFAULT_THETA[args.sensor] if args.theta is None else args.theta
         dim = 2 if args.sensor == "xy" else 8
-        body = {
+        body: dict[str, Any] = {
             "name": f"{args.maze}-{args.sensor}-seed{args.seed}",
             "sensor_dim": dim,
             "params": {"theta": theta},

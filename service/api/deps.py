@@ -24,17 +24,20 @@ from service.storage.models import Map
 
 async def get_app_settings(request: Request) -> Settings:
     """The settings the app was built with."""
-    return request.app.state.settings
+    settings: Settings = request.app.state.settings
+    return settings
 
 
 async def get_sessionmaker(request: Request) -> sessionmaker[Session]:
     """The factory of the app's database sessions."""
-    return request.app.state.sessionmaker
+    factory: sessionmaker[Session] = request.app.state.sessionmaker
+    return factory
 
 
 async def get_reader(request: Request) -> Engine:
     """The engine for one-statement reads (version checks, pings)."""
-    return request.app.state.reader
+    reader: Engine = request.app.state.reader
+    return reader
 
 
 SessionmakerDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
@@ -48,12 +51,14 @@ def get_session(factory: SessionmakerDep) -> Iterator[Session]:
 
 async def get_views(request: Request) -> ViewCache:
     """The process's cache of map views."""
-    return request.app.state.views
+    views: ViewCache = request.app.state.views
+    return views
 
 
 async def get_learners(request: Request) -> LearnerCache:
     """The process's cache of learners."""
-    return request.app.state.learners
+    learners: LearnerCache = request.app.state.learners
+    return learners
 
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]

@@ -4,6 +4,7 @@ import platform
 from importlib import metadata
 
 from fastapi import APIRouter, Request
+from sqlalchemy import Engine
 
 import service
 from service.api.deps import SessionDep, get_reader, get_views, resolve
@@ -39,12 +40,13 @@ def _version(dist: str) -> str:
 def read_status(session: SessionDep) -> StatusPublic:
     """Service and API versions, how many maps, and what it runs on."""
     bind = session.get_bind()
+    engine = bind if isinstance(bind, Engine) else bind.engine
     return StatusPublic(
         version=service.__version__,
         api_version="1",
         maps=store.count_maps(session),
         database=bind.dialect.name,
-        schema_revision=db.current_revision(bind),
+        schema_revision=db.current_revision(engine),
         build={
             "tgng": _version("tgng"),
             "python": platform.python_version(),
