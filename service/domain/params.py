@@ -4,7 +4,7 @@
 import inspect
 import re
 import typing
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model
@@ -43,7 +43,12 @@ def _build() -> type[BaseModel]:
     )
 
 
-TGNGParams = _build()
+if TYPE_CHECKING:
+    # The fields exist only at run time; to a type checker this is the model class it is.
+    class TGNGParams(BaseModel):
+        """Parameters of the TGNG learner (built by :func:`_build`)."""
+else:
+    TGNGParams = _build()
 
 
 def check_params(params: dict[str, Any], sensor_dim: int, motor_dim: int) -> None:
