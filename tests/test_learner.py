@@ -302,3 +302,20 @@ def test_trajectory_association_shares_by_change_of_activity():
     exp = model.experience_
     assert exp[1, 0] < 1e-6  # 0 -> 2: nothing, where raw distances gave it half the update
     assert exp[0, 0] == pytest.approx(1.0, abs=1e-6)  # 0 -> 1 takes the whole update
+
+
+def test_trajectory_association_survives_activity_changes_that_underflow():
+    # Nodes far from both readings change activity by ~1e-200; a product of two such changes
+    # underflows to 0, which must not become an update of fraction 0 (0 / 0 in eq. 2).
+    params = TGNG(association="trajectory", theta=0.4, delta=1.0, max_age=None).get_params()
+    state = TGNGState(
+        params=params, sensor_dim=2, motor_dim=2,
+        # node 2 far behind (left, by ~1e-190) and node 3 far ahead (approached, by ~1e-167),
+        # both neighbours of the winner 1 and joined by an edge
+        nodes=np.array([[0.0, 0.0], [1.0, 0.0], [-12.0, 0.0], [12.0, 0.0]]),
+        edge_ids=np.arange(4), edges=np.array([[0, 1], [1, 2], [1, 3], [2, 3]]),
+        experience=np.zeros((4, 2)), motors=np.zeros((4, 2, 2)), age=np.zeros(4),
+        next_edge_id=4, previous_winner=0, previous_input=np.array([0.1, 0.0]), n_steps=1,
+    )
+    model = TGNG.from_state(state).partial_fit(np.array([[0.9, 0.0]]), np.array([[0.8, 0.0]]))
+    assert np.isfinite(model.motors_).all() and model.experience_[0, 0] == pytest.approx(1.0)

@@ -336,6 +336,8 @@ def _share_pairs(cand, nc, delta_d, s1, s2, total, motor, beta_m, adj, adj_edge,
             if e < 0 and not winners:
                 continue
             w = delta_d[ia] * -delta_d[ib]
+            if w <= 0.0:  # two tiny activity changes whose product underflows: no share
+                continue
             weight_sum += w
             if total > 0.0:
                 if e < 0:
