@@ -61,12 +61,15 @@ class MalformedJson(ServiceError):
 
 
 class TooManyObservations(ServiceError):
-    """More observations in one request than ``limit``."""
+    """More observations in one request than ``limit`` (at least ``count``, if counted)."""
 
-    def __init__(self, count: int, limit: int) -> None:
-        super().__init__(
-            f"at most {limit} observations per request (got at least {count}); split the stream"
+    def __init__(self, count: int | None, limit: int) -> None:
+        got = (
+            "the body holds more values than that many can"
+            if count is None
+            else f"got at least {count}"
         )
+        super().__init__(f"at most {limit} observations per request ({got}); split the stream")
         self.count = count
         self.limit = limit
 

@@ -2,25 +2,36 @@
 bad line, with that line's number."""
 
 import math
+import re
 from dataclasses import dataclass
-from itertools import chain
+from itertools import chain, islice
 from typing import Any
 
 import numpy as np
 import orjson
 
 from service.exceptions import (
+    BodyTooLarge,
     InvalidObservation,
     InvalidRequest,
     MalformedJson,
     TooManyObservations,
     UnsupportedMediaType,
 )
+from tgng.state import MAX_VALUE
 
 NDJSON_TYPES = frozenset({"application/x-ndjson", "application/ndjson", "application/jsonl"})
 JSON_TYPES = frozenset({"application/json"})
 _OBSERVATION_KEYS = frozenset({"sensor", "motor", "reset"})
 _BATCH_KEYS = frozenset({"observations", "expected_steps"})
+# A body is checked against the observation limit before it is parsed, as parsing is what costs
+# memory (about 17 bytes of Python objects per byte of compact observations). First its size:
+# the bytes an observation may take, generously (at full precision, a 2-D map's take 40% of
+# this compact, 85% indented by 4).
+BODY_BYTES_PER_OBSERVATION = 128
+BODY_BYTES_PER_VALUE = 48
+# The start of a line that holds something other than whitespace (bytes.strip's whitespace).
+_NONBLANK_LINE = re.compile(rb"^[ \t\r\x0b\x0c]*[^ \t\r\n\x0b\x0c]", re.M)
 
 
 @dataclass(frozen=True)
@@ -72,16 +83,57 @@ def _vector(value: Any, dim: int, what: str, line: int, index: int) -> list[floa
             f = math.inf
         if not math.isfinite(f):
             raise _bad(f"{what} holds a number that is not finite", line, index)
+        if abs(f) > MAX_VALUE:
+            raise _bad(f"{what} holds {x!r}, beyond {MAX_VALUE:g} in magnitude", line, index)
         out.append(f)
     return out
+
+
+def max_body_bytes(sensor_dim: int, motor_dim: int, max_observations: int) -> int:
+    """The largest body that may hold ``max_observations`` observations of these dimensions."""
+    per = BODY_BYTES_PER_OBSERVATION + BODY_BYTES_PER_VALUE * (sensor_dim + motor_dim)
+    return 1024 + max_observations * per
+
+
+# Then how many values it can parse into: a container holds at most its commas plus one values,
+# and every container is counted by its opening character, so commas plus twice the containers
+# bound the values inside containers, escapes or not (a ',' '[' or '{' within a string counts
+# too, and a valid body has none: its only strings are the field names).
+
+
+def max_structure(sensor_dim: int, motor_dim: int, max_observations: int) -> int:
+    """The largest :func:`structure` of a body of ``max_observations`` observations: each an
+    object of two arrays (d + m + 1 commas, one more between observations, 3 containers), in a
+    batch object with an array and expected_steps."""
+    return 5 + max_observations * (sensor_dim + motor_dim + 1 + 2 * 3)
+
+
+def structure(body: bytes) -> int:
+    """Commas plus twice the containers in ``body``: at least the values inside containers."""
+    return body.count(b",") + 2 * (body.count(b"[") + body.count(b"{"))
+
+
+def _more_lines_than(body: bytes, limit: int) -> bool:
+    """Whether ``body`` holds more than ``limit`` NDJSON lines that are not blank (found without
+    splitting it, and counting no further than ``limit + 1``)."""
+    if body.count(b"\n") < limit:  # at most ``limit`` lines, blank ones included
+        return False
+    return next(islice(_NONBLANK_LINE.finditer(body), limit, None), None) is not None
 
 
 def parse_stream(
     body: bytes, media: str, *, sensor_dim: int, motor_dim: int, max_observations: int
 ) -> ParsedStream:
     """Validate a whole request body of media type ``media`` (lowercased, without parameters)
-    before anything is learned."""
+    before anything is learned. The body's size and structure (:func:`structure`), and an
+    NDJSON body's line count, are checked against ``max_observations`` before it is parsed."""
     expected_steps: Any = None
+    if media in JSON_TYPES or media in NDJSON_TYPES:
+        limit = max_body_bytes(sensor_dim, motor_dim, max_observations)
+        if len(body) > limit:
+            raise BodyTooLarge(len(body), limit)
+        if structure(body) > max_structure(sensor_dim, motor_dim, max_observations):
+            raise TooManyObservations(None, max_observations)
     if media in JSON_TYPES:
         doc = load_json(body, "the body")
         if not isinstance(doc, dict) or not isinstance(doc.get("observations"), list):
@@ -97,6 +149,8 @@ def parse_stream(
             raise TooManyObservations(len(items), max_observations)
         numbered = [(i + 1, obj) for i, obj in enumerate(items)]
     elif media in NDJSON_TYPES:
+        if _more_lines_than(body, max_observations):
+            raise TooManyObservations(max_observations + 1, max_observations)
         numbered = []
         for line_no, raw in enumerate(body.split(b"\n"), start=1):
             if not raw.strip():
@@ -160,7 +214,8 @@ def _fast_arrays(
         given = np.array(flat_m, dtype=np.float64).reshape(len(present), m)
     except (KeyError, OverflowError):
         return None
-    if not (np.isfinite(sensors).all() and np.isfinite(given).all()):
+    # False for NaN and infinity too.
+    if not ((np.abs(sensors) <= MAX_VALUE).all() and (np.abs(given) <= MAX_VALUE).all()):
         return None
     missing = np.fromiter((x is None for x in mots), dtype=bool, count=n)
     motors = np.zeros((n, m))
