@@ -59,7 +59,7 @@ def current_version(session: Session | Connection, map_id: int) -> int | None:
     return session.execute(select(Map.version).where(Map.id == map_id)).scalar_one_or_none()
 
 
-def _read_one(engine: Engine, sql: str, params: tuple) -> tuple | None:
+def _read_one(engine: Engine, sql: str, params: tuple[Any, ...]) -> tuple[Any, ...] | None:
     """One row of one statement on a pooled DBAPI connection, without the ORM's per-statement
     overhead (a tenth of the time on SQLite); a connection that fails is discarded."""
     conn = engine.raw_connection()
@@ -241,7 +241,7 @@ EDGE_COLUMNS = (
 )
 
 
-def _edge_values(state: TGNGState, rows: np.ndarray) -> list[tuple]:
+def _edge_values(state: TGNGState, rows: np.ndarray) -> list[tuple[Any, ...]]:
     """``(id, *EDGE_COLUMNS)`` of the edges at positions ``rows`` of a state."""
     ids = state.edge_ids[rows].tolist()
     ends = state.edges[rows].tolist()
@@ -276,7 +276,7 @@ class _Writer:
         self.mark = "?" if self.conn.dialect.paramstyle == "qmark" else "%s"
         self.rows = 0
 
-    def many(self, sql: str, rows: list[tuple]) -> None:
+    def many(self, sql: str, rows: list[tuple[Any, ...]]) -> None:
         if rows:
             self.conn.exec_driver_sql(sql.replace("?", self.mark), rows)
             self.rows += len(rows)
