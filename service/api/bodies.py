@@ -14,10 +14,14 @@ from typing import Any, TypeVar
 from fastapi import Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
+from starlette.concurrency import run_in_threadpool
 
 from service.exceptions import UnsupportedMediaType
 
 Model = TypeVar("Model", bound=BaseModel)
+# Bodies up to this size are validated on the event loop (tens of microseconds); larger ones,
+# up to the body limit, in the threadpool.
+INLINE_BODY_BYTES = 64 * 1024
 
 
 def media_type(request: Request) -> str:
@@ -38,8 +42,11 @@ async def read_model(request: Request, model: type[Model], what: str = "the body
     """The body validated as ``model``: 415 for another content type, then the problems of a
     FastAPI body parameter (400 ``malformed_json``, 422 ``invalid_request``)."""
     require_json(request, what)
+    body = await request.body()
     try:
-        return model.model_validate_json(await request.body())
+        if len(body) <= INLINE_BODY_BYTES:
+            return model.model_validate_json(body)
+        return await run_in_threadpool(model.model_validate_json, body)
     except ValidationError as exc:
         errors = [{**err, "loc": ("body", *err["loc"])} for err in exc.errors()]
         raise RequestValidationError(errors) from None

@@ -38,6 +38,27 @@ from tgng.planner import (
     plan,
 )
 
+# Avoided nodes that a request may list and still be resolved on the event loop.
+QUICK_AVOID_NODES = 256
+# Nearest nodes that /locate may return and still be answered on the event loop.
+QUICK_K = 64
+
+
+def quick_to_prepare(view: MapView, body: PlanRequest | ActRequest) -> bool:
+    """Whether :func:`prepare` takes microseconds (so it may run on the event loop): quick
+    localisations, no regions (each a KD-tree ball query) and few avoided nodes."""
+    constraints = body.constraints
+    return (
+        view.quick_to_locate
+        and not constraints.avoid_regions
+        and len(constraints.avoid_nodes) <= QUICK_AVOID_NODES
+    )
+
+
+def quick_to_locate(view: MapView, body: LocateRequest) -> bool:
+    """Whether :func:`locate` takes microseconds (a quick localisation, a small k)."""
+    return view.quick_to_locate and body.k <= QUICK_K
+
 
 def _require_nodes(view: MapView) -> None:
     if view.tree is None:
@@ -90,17 +111,20 @@ def to_constraints(view: MapView, body: ConstraintsIn) -> Constraints:
             parse_direction(key, view.motor_dim)
         except ValueError as exc:
             raise InvalidConstraints(str(exc)) from exc
-    avoid = set()
     for node in body.avoid_nodes:
         if node >= view.n_nodes:
             raise UnknownNode(f"avoid_nodes: node {node} is not in the map", node)
-        avoid.add(node)
-    for region in body.avoid_regions:
-        center = _check_sensor(view, region.center, "avoid_regions.center")
-        avoid.update(int(i) for i in view.tree.query_ball_point(center, r=region.radius))
+    avoid = frozenset(body.avoid_nodes)
+    if body.avoid_regions:
+        # One region at a time into a mask: a ball may hold every node of the map.
+        inside = np.zeros(view.n_nodes, dtype=bool)
+        for region in body.avoid_regions:
+            center = _check_sensor(view, region.center, "avoid_regions.center")
+            inside[view.tree.query_ball_point(center, r=region.radius)] = True
+        avoid = avoid.union(np.flatnonzero(inside).tolist())
     return Constraints(
         direction_penalties=dict(body.direction_penalties),
-        avoid_nodes=frozenset(avoid),
+        avoid_nodes=avoid,
         effort=body.effort,
     )
 

@@ -3,15 +3,62 @@
 from datetime import datetime
 from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidatorFunctionWrapHandler,
+    WrapValidator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from service.domain.params import TGNGParams
+from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
+from tgng.state import MAX_VALUE
+
+
+def _short_bound(errors: tuple[str, ...], message: str) -> WrapValidator:
+    """The native checks, but a broken bound of ``MAX_VALUE`` (one of the error types
+    ``errors``) said as ``1e+150`` in ``message``, not in the 151 digits pydantic writes."""
+
+    def check(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        try:
+            return handler(value)
+        except ValidationError as exc:
+            if not any(e["type"] in errors for e in exc.errors()):
+                raise
+            raise PydanticCustomError(
+                "magnitude_too_large", message, {"bound": f"{MAX_VALUE:g}"}
+            ) from None
+
+    return WrapValidator(check)
+
 
 # JSON numbers only (no strings, no booleans), and never NaN or infinity.
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-Vector = Annotated[list[Finite], Field(min_length=1, max_length=4096)]
+# A value of a reading (or a region's centre, or its radius): at most tgng.state.MAX_VALUE in
+# magnitude, the bound of the learner's readings, so that the squared distance of any two is
+# finite (beyond it a reading could be nearest to no node).
+Bounded = Annotated[Finite, Field(ge=-MAX_VALUE, le=MAX_VALUE)]
+Vector = Annotated[
+    list[Bounded],
+    Field(min_length=1, max_length=4096),
+    _short_bound(
+        ("less_than_equal", "greater_than_equal"), "values must be at most {bound} in magnitude"
+    ),
+]
+Distance = Annotated[
+    Finite,
+    Field(ge=0, le=MAX_VALUE),
+    _short_bound(("less_than_equal",), "Input should be at most {bound}"),
+]
 NodeId = Annotated[int, Field(ge=0, strict=True)]
 DIRECTION_KEY = r"^[+-]([xy]|[0-9]+)$"
+# Per request: an avoided node costs a set entry, a region a KD-tree ball query over the map.
+MAX_AVOID_NODES = 10_000
+MAX_AVOID_REGIONS = 100
 
 
 class _Body(BaseModel):
@@ -21,7 +68,12 @@ class _Body(BaseModel):
 class MapCreate(_Body):
     """A new, empty map."""
 
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(
+        min_length=1,
+        max_length=NAME_MAX_LENGTH,
+        pattern=NAME_PATTERN,
+        description="1 to 200 characters, no control characters.",
+    )
     sensor_dim: int = Field(ge=1, le=4096, strict=True)
     motor_dim: int = Field(2, ge=1, le=64, strict=True)
     params: TGNGParams = Field(default_factory=TGNGParams)
@@ -87,7 +139,7 @@ class LocateRequest(_Body):
 
     sensor: Vector
     k: int = Field(1, ge=1, strict=True)
-    radius: Finite | None = Field(None, ge=0, description="Only nodes within this distance.")
+    radius: Distance | None = Field(None, description="Only nodes within this distance.")
 
 
 class NodeMatch(BaseModel):
@@ -122,7 +174,7 @@ class Region(_Body):
     """A ball in sensor space whose nodes the path must avoid."""
 
     center: Vector
-    radius: Finite = Field(ge=0)
+    radius: Distance
 
 
 class ConstraintsIn(_Body):
@@ -135,8 +187,8 @@ class ConstraintsIn(_Body):
         description="Penalty in [0, 1] per motor direction: +x -x +y -y (first two motor "
         "dimensions) or +0 -0 +1 -1 ... for any.",
     )
-    avoid_nodes: list[NodeId] = Field(default_factory=list)
-    avoid_regions: list[Region] = Field(default_factory=list)
+    avoid_nodes: list[NodeId] = Field(default_factory=list, max_length=MAX_AVOID_NODES)
+    avoid_regions: list[Region] = Field(default_factory=list, max_length=MAX_AVOID_REGIONS)
     effort: Finite = Field(
         0.0,
         ge=0,

@@ -29,6 +29,11 @@ from tgng.state import TGNGState
 # per call is ~12 us) up to some thousands of nodes: `python benchmarks/localize.py` prints the
 # crossover, 8000 nodes for 2- and 8-dimensional readings on the machine this was set on.
 SCAN_MAX_NODES = 4096
+# Localisations that take microseconds, and so may run on the event loop: a scan of at most this
+# many values (nodes times sensor dimension), or a KD-tree query in at most this many dimensions
+# (beyond, a KD-tree query tends to a scan of every node).
+QUICK_SCAN_VALUES = 1 << 16
+QUICK_TREE_DIMS = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +57,13 @@ class MapView:
     def n_nodes(self) -> int:
         """How many nodes the map has."""
         return int(self.graph.nodes.shape[0])
+
+    @property
+    def quick_to_locate(self) -> bool:
+        """Whether localising a reading takes microseconds (see :data:`QUICK_SCAN_VALUES`)."""
+        if self.n_nodes <= SCAN_MAX_NODES:
+            return self.n_nodes * self.sensor_dim <= QUICK_SCAN_VALUES
+        return self.sensor_dim <= QUICK_TREE_DIMS
 
     def nearest(self, readings: list[list[float]]) -> list[int]:
         """The node nearest to each reading (of the map's sensor dimension; the map has nodes).

@@ -1,11 +1,13 @@
 """Map snapshots in and out: networkx node-link JSON (exact, re-importable), GraphML, GeoJSON."""
 
 import io
+import re
 from typing import Any
 
 import networkx as nx
 
 from service.exceptions import InvalidSnapshot, NotTwoDimensional, TooManyNodes
+from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
 from tgng.exceptions import InvalidState
 from tgng.graph import SensorimotorGraph
 from tgng.state import TGNGState
@@ -37,6 +39,9 @@ def to_node_link(name: str, state: TGNGState) -> dict[str, Any]:
     return data
 
 
+_NAME = re.compile(NAME_PATTERN)
+
+
 def from_node_link(data: Any, *, max_nodes: int) -> tuple[str, TGNGState]:
     """(name, validated learner state) from a JSON snapshot (format version 1 or 2), checked
     whole: the node-link part must be exactly what the learner state gives."""
@@ -46,8 +51,12 @@ def from_node_link(data: Any, *, max_nodes: int) -> tuple[str, TGNGState]:
     if g.get("format") != FORMAT or g.get("format_version") not in (1, FORMAT_VERSION):
         raise InvalidSnapshot(f"graph.format must be {FORMAT!r} version 1 or {FORMAT_VERSION}")
     name, d, m = g.get("name"), g.get("sensor_dim"), g.get("motor_dim")
-    if not isinstance(name, str) or not 1 <= len(name) <= 200:
-        raise InvalidSnapshot("graph.name must be a string of 1 to 200 characters")
+    if not isinstance(name, str) or not 1 <= len(name) <= NAME_MAX_LENGTH:
+        raise InvalidSnapshot(
+            f"graph.name must be a string of 1 to {NAME_MAX_LENGTH} characters"
+        )
+    if not _NAME.fullmatch(name):
+        raise InvalidSnapshot("graph.name must not hold control characters")
     if type(d) is not int or type(m) is not int or not (1 <= d <= 4096 and 1 <= m <= 64):
         raise InvalidSnapshot("graph.sensor_dim and graph.motor_dim must be positive integers")
     learner = g.get("learner")

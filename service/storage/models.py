@@ -25,6 +25,12 @@ NAMING_CONVENTION = {
 }
 
 
+#: A map's name: 1 to 200 characters, none of them a control character (C0, DEL or C1;
+#: PostgreSQL's text cannot hold U+0000 at all).
+NAME_MAX_LENGTH = 200
+NAME_PATTERN = r"^[^\u0000-\u001f\u007f-\u009f]*$"
+
+
 def utcnow() -> datetime:
     """The current time, timezone-aware in UTC."""
     return datetime.now(UTC)
@@ -44,7 +50,7 @@ class Map(Base):
     __table_args__ = {"sqlite_autoincrement": True}
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    name: Mapped[str] = mapped_column(String(200))
+    name: Mapped[str] = mapped_column(String(NAME_MAX_LENGTH))
     sensor_dim: Mapped[int] = mapped_column(Integer)
     motor_dim: Mapped[int] = mapped_column(Integer)
     params: Mapped[dict[str, Any]] = mapped_column(JSON)

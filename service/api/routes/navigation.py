@@ -48,11 +48,14 @@ async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[MapVi
     return view, await read_model(request, model)
 
 
-# Answers whose goal activation is cached take microseconds and run on the event loop; the
-# others (a Dijkstra over the map) run in the threadpool.
+# Answers that take microseconds (quick localisation and constraints, a cached goal activation)
+# run on the event loop; the others (KD-tree ball queries, many avoided nodes, a Dijkstra over
+# the map) in the threadpool, so that no request holds up the others.
 
 
 async def _answer(fn: Callable[[planning.Resolved], Any], view: MapView, body: Any) -> Any:
+    if not planning.quick_to_prepare(view, body):
+        return await run_in_threadpool(lambda: fn(planning.prepare(view, body)))
     resolved = planning.prepare(view, body)
     if resolved.is_cached:
         return fn(resolved)
@@ -69,7 +72,9 @@ async def locate(map_id: MapId, request: Request) -> Response:
     """The k nearest nodes to a sensor reading (KD-tree over the current version)."""
     view, body = await _read(request, map_id, LocateRequest)
     settings = await resolve(request, get_app_settings)
-    return respond(planning.locate(view, body, settings.max_k))
+    if planning.quick_to_locate(view, body):
+        return respond(planning.locate(view, body, settings.max_k))
+    return respond(await run_in_threadpool(planning.locate, view, body, settings.max_k))
 
 
 @router.post(
