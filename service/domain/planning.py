@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from service.domain.schemas import (
     ActPublic,
@@ -60,9 +61,11 @@ def quick_to_locate(view: MapView, body: LocateRequest) -> bool:
     return view.quick_to_locate and body.k <= QUICK_K
 
 
-def _require_nodes(view: MapView) -> None:
+def _require_nodes(view: MapView) -> cKDTree:
+    """The view's KD-tree, or MapEmpty if the map has no nodes (it then has no tree)."""
     if view.tree is None:
         raise MapEmpty(view.version)
+    return view.tree
 
 
 def _check_dim(view: MapView, sensor: list[float], what: str) -> None:
@@ -93,11 +96,14 @@ def resolve(view: MapView, places: list[tuple[Place | list[float], str]]) -> lis
             ids.append(place.node)
             continue
         if isinstance(place, Place):
-            place, what = place.sensor, f"{what}.sensor"
-        _check_dim(view, place, what)
+            assert place.sensor is not None, "a Place has a sensor or a node (Place._exactly_one)"
+            reading, what = place.sensor, f"{what}.sensor"
+        else:
+            reading = place
+        _check_dim(view, reading, what)
         slots.append(len(ids))
         ids.append(-1)
-        readings.append(place)
+        readings.append(reading)
     # All readings in one call: a KD-tree query's fixed cost is paid once.
     for slot, node in zip(slots, view.nearest(readings) if readings else (), strict=True):
         ids[slot] = node
@@ -118,9 +124,10 @@ def to_constraints(view: MapView, body: ConstraintsIn) -> Constraints:
     if body.avoid_regions:
         # One region at a time into a mask: a ball may hold every node of the map.
         inside = np.zeros(view.n_nodes, dtype=bool)
+        tree = _require_nodes(view)
         for region in body.avoid_regions:
             center = _check_sensor(view, region.center, "avoid_regions.center")
-            inside[view.tree.query_ball_point(center, r=region.radius)] = True
+            inside[tree.query_ball_point(center, r=region.radius)] = True
         avoid = avoid.union(np.flatnonzero(inside).tolist())
     return Constraints(
         direction_penalties=dict(body.direction_penalties),
@@ -129,7 +136,12 @@ def to_constraints(view: MapView, body: ConstraintsIn) -> Constraints:
     )
 
 
-def _activation_key(goal: int, constraints: Constraints, gamma: float) -> tuple:
+# A goal activation's cache key: goal, sorted direction penalties, sorted avoided nodes, effort,
+# gamma.
+ActivationKey = tuple[int, tuple[tuple[str, float], ...], tuple[int, ...], float, float]
+
+
+def _activation_key(goal: int, constraints: Constraints, gamma: float) -> ActivationKey:
     return (
         goal,
         tuple(sorted(constraints.direction_penalties.items())),
@@ -148,7 +160,7 @@ class Resolved:
     start: int
     goal: int
     constraints: Constraints
-    key: tuple
+    key: ActivationKey
 
     @property
     def is_cached(self) -> bool:
@@ -169,20 +181,21 @@ def prepare(view: MapView, body: PlanRequest | ActRequest) -> Resolved:
 
 def field(q: Resolved) -> GoalField:
     """The goal activation (eq. 3) and best edges, once per version, goal, constraints, gamma."""
-    return q.view.cached(
+    computed: GoalField = q.view.cached(
         q.key, lambda: goal_field(q.view.graph, q.goal, q.constraints, gamma=q.body.gamma)
     )
+    return computed
 
 
 def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
     """The k nearest nodes to a reading (within ``radius`` if given), closest first."""
-    _require_nodes(view)
+    tree = _require_nodes(view)
     if body.k > max_k:
         raise InvalidRequest(f"k may be at most {max_k}")
     x = _check_sensor(view, body.sensor, "sensor")
     k = min(body.k, view.n_nodes)
     bound = math.inf if body.radius is None else body.radius
-    dist, idx = view.tree.query(x, k=k, distance_upper_bound=bound)
+    dist, idx = tree.query(x, k=k, distance_upper_bound=bound)
     dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
     nodes = view.graph.nodes
     matches = [
@@ -214,6 +227,7 @@ def plan_route(q: Resolved) -> PlanPublic:
 def act(q: Resolved) -> ActPublic:
     """One control step: the active node and the motor vector to execute toward the goal."""
     view, node, goal, constraints = q.view, q.start, q.goal, q.constraints
+    assert isinstance(q.body, ActRequest), "act answers an act request (prepare keeps the body)"
     a = field(q).activation
     if node == goal:
         motor = np.zeros(view.motor_dim)

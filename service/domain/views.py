@@ -74,8 +74,10 @@ class MapView:
         """
         if self.n_nodes <= SCAN_MAX_NODES:
             return [self.graph.nearest(x) for x in readings]
+        assert self.tree is not None, "a view with nodes has a KD-tree (see build_view)"
         _, found = self.tree.query(np.array(readings, dtype=np.float64), k=1)
-        return found.tolist()
+        nodes: list[int] = np.atleast_1d(found).tolist()
+        return nodes
 
     def has(self, key: Hashable) -> bool:
         """Whether ``key``'s value is computed and cached (so :meth:`cached` will not wait)."""
@@ -86,13 +88,15 @@ class MapView:
     def cached(self, key: Hashable, compute: Callable[[], Any]) -> Any:
         """``compute()`` once per key on this version, however many threads ask at once."""
         with self._lock:  # an LRU of cache_size entries, computed or being computed
-            entry = self._cache.get(key)
-            owner = entry is None
-            if owner:
-                entry = self._cache[key] = Future()
+            found = self._cache.get(key)
+            owner = found is None
+            if found is None:
+                entry: Future[Any] = Future()
+                self._cache[key] = entry
                 while len(self._cache) > self.cache_size:
                     self._cache.popitem(last=False)
             else:
+                entry = found
                 self._cache.move_to_end(key)
         if not owner:
             return entry.result()

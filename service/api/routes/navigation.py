@@ -29,7 +29,7 @@ Body = TypeVar("Body", LocateRequest, PlanRequest, ActRequest)
 
 router = APIRouter(prefix="/v1/maps", tags=["navigation"])
 
-_ERRORS = {
+_ERRORS: dict[int | str, dict[str, Any]] = {
     status.HTTP_409_CONFLICT: {"description": "The map has no nodes yet"},
     status.HTTP_415_UNSUPPORTED_MEDIA_TYPE: {"description": "The body is not application/json"},
     status.HTTP_422_UNPROCESSABLE_CONTENT: {
