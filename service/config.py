@@ -30,6 +30,12 @@ class Settings(BaseSettings):
     max_nodes_import: int = Field(
         1_000_000, ge=1, description="Most nodes accepted in an imported snapshot (413 past it)."
     )
+    max_degree_import: int = Field(
+        1000,
+        ge=1,
+        description="Most neighbours of one node in an imported map, or after an ingest "
+        "(422 degree_too_large past it): the learner keeps a dense row of that width per node.",
+    )
     max_k: int = Field(1000, ge=1, description="Largest k accepted by /locate.")
     plan_cache_size: int = Field(
         256, ge=0, description="Goal activations kept per map version for /act and /plan."

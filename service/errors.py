@@ -11,6 +11,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from service.exceptions import (
     BodyTooLarge,
     DatabaseUnavailable,
+    DegreeTooLarge,
     DimensionMismatch,
     InvalidConstraints,
     InvalidContentLength,
@@ -70,6 +71,9 @@ PROBLEMS: dict[type[Exception], Problem] = {
         413, "too_many_observations", "Too many observations", ("limit",)
     ),
     TooManyNodes: Problem(413, "too_many_nodes", "Too many nodes", ("limit",)),
+    DegreeTooLarge: Problem(
+        422, "degree_too_large", "Degree too large", ("node", "degree", "limit")
+    ),
     UnsupportedMediaType: Problem(415, "unsupported_media_type", "Unsupported media type"),
     InvalidRequest: Problem(422, "invalid_request", "Invalid request"),
     InvalidObservation: Problem(

@@ -90,6 +90,19 @@ class TooManyNodes(ServiceError):
         self.limit = limit
 
 
+class DegreeTooLarge(ServiceError):
+    """A map (imported, or as an ingest would leave it) with a node of more than ``limit``
+    neighbours: the learner keeps a dense row of that width for every node."""
+
+    def __init__(self, node: int, degree: int, limit: int) -> None:
+        super().__init__(
+            f"node {node} has {degree} neighbours; at most {limit} are accepted per node"
+        )
+        self.node = node
+        self.degree = degree
+        self.limit = limit
+
+
 class MapEmpty(ServiceError):
     """Locate, plan or act on a map (at ``version``) without nodes."""
 

@@ -11,6 +11,7 @@ from service.domain.views import ViewCache
 from service.exceptions import InvalidObservation, StepsMismatch
 from service.storage import store
 from service.storage.db import write_session
+from service.storage.export import check_degree
 from tgng.exceptions import InvalidInput, InvalidState
 from tgng.learner import TGNG
 
@@ -56,11 +57,14 @@ def learn(
     map_id: int,
     stream: ParsedStream,
     expected_steps: int | None,
+    max_degree: int,
 ) -> IngestResult:
     """Learn the whole stream and commit it as one new version, or change nothing.
 
-    The new state is validated (:meth:`tgng.state.TGNGState.validate`) before anything is
-    written, and only the rows the learner reports changed are written.
+    The new state is validated (:meth:`tgng.state.TGNGState.validate`) and its largest node
+    degree checked against ``max_degree`` (the import limit, so that every stored map can be
+    imported again) before anything is written, and only the rows the learner reports changed
+    are written.
     """
     with write_session(factory) as session:
         row = store.lock_map(session, map_id)
@@ -89,6 +93,7 @@ def learn(
             state = model.get_state().validate()
         except (InvalidInput, InvalidState) as exc:
             raise InvalidObservation(str(exc)) from exc
+        check_degree(state, max_degree)
         store.write_changes(session, row, state, model.take_changes())
         session.commit()
         result = IngestResult(

@@ -5,12 +5,13 @@ import re
 from typing import Any
 
 import networkx as nx
+import numpy as np
 
-from service.exceptions import InvalidSnapshot, NotTwoDimensional, TooManyNodes
+from service.exceptions import DegreeTooLarge, InvalidSnapshot, NotTwoDimensional, TooManyNodes
 from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
 from tgng.exceptions import InvalidState
 from tgng.graph import SensorimotorGraph
-from tgng.state import TGNGState
+from tgng.state import MAX_VALUE, TGNGState
 
 FORMAT = "tgng-map"
 FORMAT_VERSION = 2  # 1: learner state without stable edge ids (still imported)
@@ -42,9 +43,20 @@ def to_node_link(name: str, state: TGNGState) -> dict[str, Any]:
 _NAME = re.compile(NAME_PATTERN)
 
 
-def from_node_link(data: Any, *, max_nodes: int) -> tuple[str, TGNGState]:
+def check_degree(state: TGNGState, limit: int) -> None:
+    """Raise :class:`DegreeTooLarge` if a node of ``state`` has more than ``limit`` neighbours
+    (the learner restored from it would keep a dense row of that width for every node)."""
+    if len(state.edges):
+        degree = np.bincount(state.edges.ravel(), minlength=state.n_nodes)
+        node = int(degree.argmax())
+        if degree[node] > limit:
+            raise DegreeTooLarge(node, int(degree[node]), limit)
+
+
+def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, TGNGState]:
     """(name, validated learner state) from a JSON snapshot (format version 1 or 2), checked
-    whole: the node-link part must be exactly what the learner state gives."""
+    whole: the node-link part must be exactly what the learner state gives, and no node may
+    have more than ``max_degree`` neighbours."""
     if not isinstance(data, dict) or not isinstance(data.get("graph"), dict):
         raise InvalidSnapshot("a snapshot is node-link JSON with a 'graph' object")
     g = data["graph"]
@@ -75,6 +87,14 @@ def from_node_link(data: Any, *, max_nodes: int) -> tuple[str, TGNGState]:
         state = TGNGState.from_json(learner | outside)
     except InvalidState as exc:
         raise InvalidSnapshot(f"graph.learner: {exc}") from None
+    # A reading, bounded as readings are (TGNGState.validate checks only that it is finite):
+    # beyond, the input change behind theta="auto" overflows and every later ingest fails.
+    prev = state.previous_input
+    if prev is not None and np.abs(prev).max() > MAX_VALUE:
+        raise InvalidSnapshot(
+            f"graph.learner: previous_input holds a value beyond {MAX_VALUE:g} in magnitude"
+        )
+    check_degree(state, max_degree)
     if data.get(EDGES_KEY) != to_node_link(name, state)[EDGES_KEY]:
         raise InvalidSnapshot(f"'{EDGES_KEY}' disagree with the learner state in graph.learner")
     return name, state

@@ -2,6 +2,7 @@
 a map's invariants, and every map can still be read, exported and imported again."""
 
 import asyncio
+import copy
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -18,7 +19,7 @@ from service.domain import ingest, planning
 from service.openapi import OPENAPI_PATH
 from service.storage.export import to_node_link
 from tgng.learner import TGNG
-from tgng.state import MAX_VALUE, TGNGState
+from tgng.state import MAX_COUNT, MAX_VALUE, TGNGState
 
 JSON = {"content-type": "application/json"}
 NDJSON = {"content-type": "application/x-ndjson"}
@@ -185,6 +186,158 @@ def planning_limits() -> dict[str, int]:
 
     assert (MAX_AVOID_NODES, MAX_AVOID_REGIONS) == (10_000, 100)  # as docs/service.md says
     return {"nodes": MAX_AVOID_NODES, "regions": MAX_AVOID_REGIONS}
+
+
+# ------------------------------------------------------------------ 3. snapshots that lie
+def _edit_learner(snap: dict, edit: Callable[[dict], None]) -> bytes:
+    data = copy.deepcopy(snap)
+    edit(data["graph"]["learner"])
+    return json.dumps(data).encode()
+
+
+def _first_prototype(value: list[float]) -> Callable[[dict], None]:
+    return lambda data: data["nodes"][0].__setitem__("prototype", value)
+
+
+def _set(key: str, value: Any) -> Callable[[dict], None]:
+    return lambda learner: learner.__setitem__(key, value)
+
+
+def _first_edge(ends: list[int], exp: tuple[float, float] = (1.0, 1.0)) -> Callable[[dict], None]:
+    def edit(learner: dict) -> None:
+        learner["edges"][0] = ends
+        learner["experience"][0] = list(exp)
+
+    return edit
+
+
+def _duplicate_edge(learner: dict) -> None:
+    for key in ("edges", "experience", "motors", "age"):
+        learner[key].append(learner[key][0])
+    learner["edge_ids"].append(learner["next_edge_id"])
+    learner["next_edge_id"] += 1
+
+
+def _last_edge_id(value: int) -> Callable[[dict], None]:
+    def edit(learner: dict) -> None:
+        learner["edge_ids"][-1] = value
+        learner["next_edge_id"] = value + 1
+
+    return edit
+
+
+LIES = {
+    "edge to a missing node": lambda n: _first_edge([0, n]),
+    "edge to -1 with experience": lambda n: _first_edge([0, -1], (0.5, 0.0)),
+    "duplicate edge row": lambda n: _duplicate_edge,
+    "edge id 2^63": lambda n: _last_edge_id(2**63),
+    "edge id 2^63 - 1 with no next id": lambda n: _last_edge_id(MAX_COUNT),
+    "n_steps 2^63": lambda n: _set("n_steps", 2**63),
+    "n_steps -1": lambda n: _set("n_steps", -1),
+    "next_edge_id 2^64": lambda n: _set("next_edge_id", 2**64),
+    "previous_winner -2": lambda n: _set("previous_winner", -2),
+    "previous_winner n": lambda n: _set("previous_winner", n),
+    # theta="auto" then measured an infinite input change, and refused every later ingest.
+    "previous input beyond the bound": lambda n: _set("previous_input", [1e200, 0.0]),
+}
+OUTSIDE_LEARNER_LIES = {
+    "prototype beyond the bound": _first_prototype([1e151, 0.0]),
+    "prototype of a string": _first_prototype(["0", 0.0]),
+}
+
+
+@pytest.mark.parametrize("lie", sorted(LIES) + sorted(OUTSIDE_LEARNER_LIES))
+def test_an_inconsistent_snapshot_is_refused(client: TestClient, learned: int, lie: str) -> None:
+    snap = client.get(f"/v1/maps/{learned}/snapshot").json()
+    maps_before = client.get("/v1/maps").json()["count"]
+    if lie in LIES:
+        body = _edit_learner(snap, LIES[lie](len(snap["nodes"])))
+    else:
+        data = copy.deepcopy(snap)
+        OUTSIDE_LEARNER_LIES[lie](data)
+        body = json.dumps(data).encode()
+    assert_problem(_import(client, body), 422, "invalid_snapshot")
+    assert client.get("/v1/maps").json()["count"] == maps_before
+
+
+def test_node_link_edges_that_disagree_are_refused(client: TestClient, learned: int) -> None:
+    snap = client.get(f"/v1/maps/{learned}/snapshot").json()
+    doubled = copy.deepcopy(snap)
+    doubled["edges"].append(doubled["edges"][0])
+    assert_problem(_import(client, json.dumps(doubled).encode()), 422, "invalid_snapshot")
+
+
+def test_a_step_count_at_its_limit_is_kept_and_never_wraps(
+    client: TestClient, learned: int
+) -> None:
+    snap = client.get(f"/v1/maps/{learned}/snapshot").json()
+    r = _import(client, _edit_learner(snap, _set("n_steps", MAX_COUNT)))
+    assert r.status_code == 201, r.text
+    copy_id = r.json()["id"]
+    assert r.json()["steps"] == MAX_COUNT
+    before = client.get(f"/v1/maps/{copy_id}/snapshot").content
+    obs = {"observations": [{"sensor": [0.0, 0.0], "motor": [0.5, 0.0]}]}
+    problem = assert_problem(
+        client.post(f"/v1/maps/{copy_id}/observations", json=obs), 422, "invalid_observation"
+    )
+    assert str(MAX_COUNT) in problem["detail"]
+    assert client.get(f"/v1/maps/{copy_id}/snapshot").content == before
+    assert client.get(f"/v1/maps/{copy_id}").json()["steps"] == MAX_COUNT
+    assert_round_trips(client, copy_id)
+
+
+# ------------------------------------------------------------------ 4. the degree limit
+def test_a_star_is_refused_before_a_learner_is_built(
+    make_client: Callable[..., TestClient], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    client = make_client(max_body_bytes=8 * 1024 * 1024)
+    built: list[int] = []
+    real = TGNG.from_state.__func__  # type: ignore[attr-defined]
+
+    def counting(cls: type, state: TGNGState) -> TGNG:
+        built.append(state.n_nodes)
+        return real(cls, state)
+
+    monkeypatch.setattr(TGNG, "from_state", classmethod(counting))
+    body = json.dumps(star(5000)).encode()
+    problem = assert_problem(_import(client, body), 422, "degree_too_large")
+    assert problem["node"] == 0 and problem["degree"] == 5000 and problem["limit"] == 1000
+    assert built == []
+    r = _import(client, json.dumps(star(1000)).encode())  # at the limit: a map like any other
+    assert r.status_code == 201, r.text
+    assert_round_trips(client, r.json()["id"])
+
+
+def test_the_degree_limit_is_a_setting(make_client: Callable[..., TestClient]) -> None:
+    client = make_client(max_degree_import=20)
+    assert_problem(_import(client, json.dumps(star(21)).encode()), 422, "degree_too_large")
+    assert _import(client, json.dumps(star(20)).encode()).status_code == 201
+
+
+def test_an_ingest_never_stores_a_map_that_could_not_be_imported(
+    make_client: Callable[..., TestClient],
+) -> None:
+    client = make_client(max_degree_import=3)
+    map_id = new_map(client, "hub", max_age=None)
+    hub, leaves = [0.0, 0.0], [[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0], [0.0, -5.0]]
+
+    def visits(k: int) -> list[dict]:
+        obs = [{"sensor": hub, "reset": True}]
+        for leaf in leaves[:k]:
+            obs += [{"sensor": leaf, "motor": [1.0, 0.0]}, {"sensor": hub, "motor": [-1.0, 0.0]}]
+        return obs
+
+    r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": visits(3)})
+    assert r.status_code == 200, r.text
+    before = client.get(f"/v1/maps/{map_id}/snapshot").content
+    problem = assert_problem(
+        client.post(f"/v1/maps/{map_id}/observations", json={"observations": visits(4)}),
+        422,
+        "degree_too_large",
+    )
+    assert problem["node"] == 0 and problem["degree"] == 4 and problem["limit"] == 3
+    assert client.get(f"/v1/maps/{map_id}/snapshot").content == before
+    assert_round_trips(client, map_id)
 
 
 # ------------------------------------------------------------------ 5. one request, one worker

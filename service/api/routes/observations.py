@@ -47,7 +47,8 @@ _BODY = {
             "description": "Neither application/json nor application/x-ndjson"
         },
         status.HTTP_422_UNPROCESSABLE_CONTENT: {
-            "description": "A bad observation; the problem names its line"
+            "description": "A bad observation (the problem names its line), or a node that "
+            "would have too many neighbours (code 'degree_too_large')"
         },
     },
 )
@@ -86,7 +87,9 @@ async def ingest_observations(
     ):
         raise InvalidRequest("expected_steps in the query and in the body differ")
     expected = stream.expected_steps if stream.expected_steps is not None else expected_steps
-    return await run_in_threadpool(learn, factory, learners, views, map_id, stream, expected)
+    return await run_in_threadpool(
+        learn, factory, learners, views, map_id, stream, expected, settings.max_degree_import
+    )
 
 
 # The body is parsed by hand (for line numbers and NDJSON); these keep its schemas in the spec.

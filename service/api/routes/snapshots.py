@@ -80,7 +80,10 @@ def read_snapshot(
             "description": "A JSON snapshot from GET /v1/maps/{map_id}/snapshot.",
         }
     },
-    responses={422: {"description": "Not a valid snapshot"}},
+    responses={
+        413: {"description": "Too many nodes, or too large a body"},
+        422: {"description": "Not a valid snapshot, or a node with too many neighbours"},
+    },
 )
 async def import_map(request: Request, session: SessionDep, settings: SettingsDep) -> JSONResponse:
     """Create a map from a JSON snapshot; learning on it continues exactly as on the original."""
@@ -89,7 +92,9 @@ async def import_map(request: Request, session: SessionDep, settings: SettingsDe
 
     def create() -> MapPublic:
         data = load_json(body, "the snapshot")
-        name, state = export.from_node_link(data, max_nodes=settings.max_nodes_import)
+        name, state = export.from_node_link(
+            data, max_nodes=settings.max_nodes_import, max_degree=settings.max_degree_import
+        )
         try:  # the parameters as the API takes them (strict types, no unknown names)
             TGNGParams.model_validate(state.params)
         except ValueError as exc:
