@@ -10,6 +10,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.exceptions import (
     BodyTooLarge,
+    DatabaseBusy,
     DatabaseUnavailable,
     DegreeTooLarge,
     DimensionMismatch,
@@ -49,17 +50,19 @@ _CODES_BY_STATUS = {
 
 
 class Problem(NamedTuple):
-    """How an exception is answered: status, stable ``code``, title and extra members."""
+    """How an exception is answered: status, stable ``code``, title, extra members and headers
+    (pairs of a header name and the attribute that gives its value)."""
 
     status: int
     code: str
     title: str
     members: tuple[str, ...] = ()
+    headers: tuple[tuple[str, str], ...] = ()
 
 
-# Every exception answered as a problem, with its status, code, title and the attributes that
-# become extra members (in this order; a member that is None is left out). A subclass of a
-# listed class is answered as that class.
+# Every exception answered as a problem, with its status, code, title, the attributes that
+# become extra members (in this order; a member that is None is left out) and the headers taken
+# from attributes. A subclass of a listed class is answered as that class.
 PROBLEMS: dict[type[Exception], Problem] = {
     MalformedJson: Problem(400, "malformed_json", "Malformed json", ("line", "index")),
     InvalidContentLength: Problem(400, "bad_request", "Bad request"),
@@ -87,6 +90,13 @@ PROBLEMS: dict[type[Exception], Problem] = {
     NoPath: Problem(422, "unreachable", "Unreachable", ("reason",)),
     NotTwoDimensional: Problem(422, "not_two_dimensional", "Not two dimensional"),
     DatabaseUnavailable: Problem(503, "database_unavailable", "Database unavailable"),
+    DatabaseBusy: Problem(
+        503,
+        "database_busy",
+        "Database busy",
+        ("retry_after",),
+        (("Retry-After", "retry_after"),),
+    ),
 }
 
 
@@ -105,7 +115,12 @@ def render(exc: Exception) -> JSONResponse:
     if problem is None:
         raise TypeError(f"{type(exc).__name__} is not in service.errors.PROBLEMS")
     extra = {m: v for m in problem.members if (v := getattr(exc, m, None)) is not None}
-    return problem_response(problem.status, problem.code, str(exc), title=problem.title, **extra)
+    response = problem_response(
+        problem.status, problem.code, str(exc), title=problem.title, **extra
+    )
+    for header, attribute in problem.headers:
+        response.headers[header] = str(getattr(exc, attribute))
+    return response
 
 
 def problem_response(

@@ -143,6 +143,15 @@ class DatabaseUnavailable(ServiceError):
     """The database does not answer."""
 
 
+class DatabaseBusy(ServiceError):
+    """The write lock was not granted in time (another writer holds it): retry after
+    ``retry_after`` seconds."""
+
+    def __init__(self, detail: str, retry_after: int = 1) -> None:
+        super().__init__(detail)
+        self.retry_after = retry_after
+
+
 class BodyTooLarge(ServiceError):
     """A request whose Content-Length is above ``limit`` bytes."""
 

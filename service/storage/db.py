@@ -13,9 +13,11 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
+from service.exceptions import DatabaseBusy
 
 MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 # Any fixed number: PostgreSQL advisory lock taken while migrating, so workers never race.
@@ -96,12 +98,35 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 
 
+# SQLite's SQLITE_BUSY and SQLITE_LOCKED (primary result codes, the low byte of an extended
+# one); PostgreSQL's lock_not_available (lock_timeout), deadlock_detected and
+# serialization_failure: each a writer that may simply try again.
+_SQLITE_BUSY_CODES = frozenset({5, 6})
+_POSTGRES_BUSY_STATES = frozenset({"55P03", "40P01", "40001"})
+
+
+def is_lock_timeout(exc: OperationalError) -> bool:
+    """Whether a database error is a lock not granted (in time), rather than a fault."""
+    orig = exc.orig
+    code = getattr(orig, "sqlite_errorcode", None)
+    if code is not None:
+        return code & 0xFF in _SQLITE_BUSY_CODES
+    return getattr(orig, "sqlstate", None) in _POSTGRES_BUSY_STATES
+
+
 @contextmanager
 def write_session(factory: sessionmaker[Session]) -> Iterator[Session]:
-    """A session whose transaction takes the write lock at its first statement (SQLite)."""
-    with factory() as session:
-        session.connection(execution_options={"sqlite_immediate": True})
-        yield session
+    """A session whose transaction takes the write lock at its first statement (SQLite:
+    BEGIN IMMEDIATE, waiting up to the busy timeout); a lock still not granted, at any statement
+    or at the commit, is :class:`DatabaseBusy`."""
+    try:
+        with factory() as session:
+            session.connection(execution_options={"sqlite_immediate": True})
+            yield session
+    except OperationalError as exc:
+        if not is_lock_timeout(exc):
+            raise
+        raise DatabaseBusy("the database's write lock was not granted in time; try again") from exc
 
 
 def alembic_config() -> Config:

@@ -176,8 +176,10 @@ def create_map(session: Session, *, name: str, state: TGNGState) -> Map:
 
 
 def delete_map(session: Session, map_id: int) -> None:
-    """Remove a map with its nodes and edges, or raise MapNotFound."""
-    row = get_map(session, map_id)
+    """Remove a map with its nodes and edges, or raise MapNotFound; the map row is locked first
+    (:func:`lock_map`), as an ingest locks it, so a delete waits for a running ingest and a
+    second delete of the map finds it gone."""
+    row = lock_map(session, map_id)
     session.execute(delete(Node).where(Node.map_id == map_id))
     session.execute(delete(Edge).where(Edge.map_id == map_id))
     session.delete(row)

@@ -4,7 +4,11 @@ a map's invariants, and every map can still be read, exported and imported again
 import asyncio
 import copy
 import json
-from collections.abc import Callable
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +16,8 @@ import httpx
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
 from svc_helpers import as_observations, assert_problem, ndjson, new_map, walk
 
 from service.api import bodies
@@ -524,3 +530,133 @@ def test_names_in_any_script_are_kept(client: TestClient) -> None:
     assert client.get(f"/v1/maps/{map_id}").json()["name"] == name
     copy_id = _import(client, client.get(f"/v1/maps/{map_id}/snapshot").content).json()["id"]
     assert client.get(f"/v1/maps/{copy_id}").json()["name"] == name
+
+
+# ------------------------------------------------------------------ 9. deletes and the write lock
+def test_concurrent_deletes_all_succeed(http: httpx.Client, live_url: str) -> None:
+    first = new_map(http, "d")
+    obs = {"observations": as_observations(walk(60))}
+    assert http.post(f"/v1/maps/{first}/observations", json=obs).status_code == 200
+    snap = http.get(f"/v1/maps/{first}/snapshot").content
+    ids = [first] + [_import(http, snap).json()["id"] for _ in range(119)]
+    targets = ids + ids[:30]  # 150 deletes, 30 maps deleted twice at once
+    barrier = threading.Barrier(len(targets), timeout=60)
+
+    def delete(map_id: int) -> tuple[int, int]:
+        with httpx.Client(base_url=live_url, timeout=60) as c:
+            barrier.wait()
+            return map_id, c.delete(f"/v1/maps/{map_id}").status_code
+
+    start = time.monotonic()
+    with ThreadPoolExecutor(max_workers=len(targets)) as pool:
+        results = list(pool.map(delete, targets))
+    assert time.monotonic() - start < 60
+    by_map: dict[int, list[int]] = {}
+    for map_id, status in results:
+        by_map.setdefault(map_id, []).append(status)
+    assert {m: s for m, s in by_map.items() if sorted(s) not in ([204], [204, 404])} == {}
+    assert sum(s.count(404) for s in by_map.values()) == 30
+    assert set(ids).isdisjoint(m["id"] for m in http.get("/v1/maps").json()["data"])
+
+
+@pytest.fixture
+def writers_wait_briefly(
+    backend: str, database_url: str, make_client: Callable[..., TestClient]
+) -> TestClient:
+    """A client whose writers give up on the write lock after 0.2 s."""
+    if backend == "sqlite":
+        return make_client(sqlite_busy_timeout_s=0.2)
+    url = make_url(database_url)
+    options = f"{url.query.get('options', '')} -clock_timeout=200".strip()
+    return make_client(
+        database_url=url.update_query_dict({"options": options}).render_as_string(
+            hide_password=False
+        )
+    )
+
+
+@pytest.fixture
+def hold_write_lock(
+    backend: str, database_url: str
+) -> Iterator[Callable[[int], Callable[[], None]]]:
+    """Take the lock a writer of a map needs (SQLite's write lock, the map row on PostgreSQL)
+    from outside the service; returns the function that lets it go (called at the end, too)."""
+    releases: list[Callable[[], None]] = []
+
+    def hold(map_id: int) -> Callable[[], None]:
+        if backend == "sqlite":
+            conn = sqlite3.connect(make_url(database_url).database, isolation_level=None)
+            conn.execute("BEGIN IMMEDIATE")
+            release = conn.close  # closing rolls back
+        else:
+            engine = create_engine(database_url)
+            pg = engine.connect()
+            pg.execute(text("SELECT id FROM maps WHERE id = :i FOR UPDATE"), {"i": map_id})
+
+            def release() -> None:
+                pg.close()  # closing rolls back
+                engine.dispose()
+
+        done: list[bool] = []
+
+        def once() -> None:
+            if not done:
+                done.append(True)
+                release()
+
+        releases.append(once)
+        return once
+
+    yield hold
+    for release in releases:
+        release()
+
+
+def test_a_lock_that_times_out_is_503_database_busy(
+    backend: str,
+    writers_wait_briefly: TestClient,
+    hold_write_lock: Callable[[int], Callable[[], None]],
+) -> None:
+    client = writers_wait_briefly
+    map_id = new_map(client)
+    obs = {"observations": as_observations(walk(20))}
+    assert client.post(f"/v1/maps/{map_id}/observations", json=obs).status_code == 200
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    release = hold_write_lock(map_id)
+    writes = [
+        lambda: client.delete(f"/v1/maps/{map_id}"),
+        lambda: client.post(f"/v1/maps/{map_id}/observations", json=obs),
+    ]
+    if backend == "sqlite":  # one write lock for the whole database
+        writes += [lambda: client.post("/v1/maps", json={"name": "x", "sensor_dim": 2}),
+                   lambda: _import(client, snap)]
+    for write in writes:
+        r = write()
+        assert_problem(r, 503, "database_busy")
+        assert r.headers["retry-after"] == "1"
+    assert client.get(f"/v1/maps/{map_id}/snapshot").content == snap  # reads go on
+    release()
+    assert client.delete(f"/v1/maps/{map_id}").status_code == 204
+
+
+def test_a_delete_waits_for_the_write_lock(
+    http: httpx.Client, live_url: str, hold_write_lock: Callable[[int], Callable[[], None]]
+) -> None:
+    map_id = new_map(http)
+    obs = {"observations": as_observations(walk(20))}
+    assert http.post(f"/v1/maps/{map_id}/observations", json=obs).status_code == 200
+    result: dict = {}
+
+    def delete() -> None:
+        with httpx.Client(base_url=live_url, timeout=60) as c:
+            result["status"] = c.delete(f"/v1/maps/{map_id}").status_code
+
+    release = hold_write_lock(map_id)
+    waiter = threading.Thread(target=delete)
+    waiter.start()
+    waiter.join(timeout=1.0)
+    assert waiter.is_alive()  # waiting for the lock (as an ingest would), not failing
+    release()
+    waiter.join(timeout=60)
+    assert result["status"] == 204
+    assert http.get(f"/v1/maps/{map_id}").status_code == 404

@@ -1,14 +1,16 @@
 """Creating, listing, reading and deleting maps."""
 
 from datetime import UTC, datetime
+from typing import Any
 
 from fastapi import APIRouter, Response, status
 
-from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, ViewsDep
+from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, SessionmakerDep, ViewsDep
 from service.domain.params import check_params
 from service.domain.schemas import MapCreate, MapPublic, MapsPublic
 from service.exceptions import InvalidParams
 from service.storage import store
+from service.storage.db import write_session
 from service.storage.models import Map
 from tgng.state import TGNGState
 
@@ -37,8 +39,17 @@ def to_public(row: Map) -> MapPublic:
     )
 
 
-@router.post("", response_model=MapPublic, status_code=status.HTTP_201_CREATED)
-def create_map(body: MapCreate, session: SessionDep, response: Response) -> MapPublic:
+_BUSY: dict[int | str, dict[str, Any]] = {
+    status.HTTP_503_SERVICE_UNAVAILABLE: {
+        "description": "The database's write lock was not granted in time (Retry-After)"
+    }
+}
+
+
+@router.post(
+    "", response_model=MapPublic, status_code=status.HTTP_201_CREATED, responses=_BUSY
+)
+def create_map(body: MapCreate, factory: SessionmakerDep, response: Response) -> MapPublic:
     """Create an empty map with the given dimensions and TGNG parameters."""
     params = body.params.model_dump()
     try:
@@ -46,8 +57,9 @@ def create_map(body: MapCreate, session: SessionDep, response: Response) -> MapP
     except ValueError as exc:
         raise InvalidParams(str(exc)) from exc
     state = TGNGState.empty(body.sensor_dim, body.motor_dim, params)
-    row = store.create_map(session, name=body.name, state=state)
-    session.commit()
+    with write_session(factory) as session:
+        row = store.create_map(session, name=body.name, state=state)
+        session.commit()
     response.headers["Location"] = f"/v1/maps/{row.id}"
     return to_public(row)
 
@@ -65,13 +77,20 @@ def read_map(row: MapDep) -> MapPublic:
     return to_public(row)
 
 
-@router.delete("/{map_id}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response)
+@router.delete(
+    "/{map_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    response_class=Response,
+    responses=_BUSY,
+)
 def delete_map(
-    map_id: MapId, session: SessionDep, views: ViewsDep, learners: LearnersDep
+    map_id: MapId, factory: SessionmakerDep, views: ViewsDep, learners: LearnersDep
 ) -> Response:
     """Delete a map with its nodes and edges."""
-    store.delete_map(session, map_id)
-    session.commit()
+    # The write lock, as an ingest takes it: concurrent deletes and ingests queue for it.
+    with write_session(factory) as session:
+        store.delete_map(session, map_id)
+        session.commit()
     views.evict(map_id)
     learners.drop(map_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

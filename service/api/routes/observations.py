@@ -50,6 +50,9 @@ _BODY = {
             "description": "A bad observation (the problem names its line), or a node that "
             "would have too many neighbours (code 'degree_too_large')"
         },
+        status.HTTP_503_SERVICE_UNAVAILABLE: {
+            "description": "The database's write lock was not granted in time (Retry-After)"
+        },
     },
 )
 async def ingest_observations(

@@ -9,13 +9,14 @@ from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
 from service.api.bodies import require_json
-from service.api.deps import MapId, SessionDep, SessionmakerDep, SettingsDep
+from service.api.deps import MapId, SessionmakerDep, SettingsDep
 from service.api.routes.maps import to_public
 from service.domain.ingest import load_json
 from service.domain.params import TGNGParams
 from service.domain.schemas import MapPublic
 from service.exceptions import InvalidSnapshot
 from service.storage import export, store
+from service.storage.db import write_session
 
 router = APIRouter(prefix="/v1/maps", tags=["snapshots"])
 
@@ -83,9 +84,12 @@ def read_snapshot(
     responses={
         413: {"description": "Too many nodes, or too large a body"},
         422: {"description": "Not a valid snapshot, or a node with too many neighbours"},
+        503: {"description": "The database's write lock was not granted in time (Retry-After)"},
     },
 )
-async def import_map(request: Request, session: SessionDep, settings: SettingsDep) -> JSONResponse:
+async def import_map(
+    request: Request, factory: SessionmakerDep, settings: SettingsDep
+) -> JSONResponse:
     """Create a map from a JSON snapshot; learning on it continues exactly as on the original."""
     require_json(request, "the snapshot")
     body = await request.body()
@@ -99,9 +103,10 @@ async def import_map(request: Request, session: SessionDep, settings: SettingsDe
             TGNGParams.model_validate(state.params)
         except ValueError as exc:
             raise InvalidSnapshot(str(exc)) from exc
-        row = store.create_map(session, name=name, state=state)
-        session.commit()
-        return to_public(row)
+        with write_session(factory) as session:
+            row = store.create_map(session, name=name, state=state)
+            session.commit()
+            return to_public(row)
 
     public = await run_in_threadpool(create)
     return JSONResponse(
