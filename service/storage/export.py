@@ -103,7 +103,7 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
 def to_graphml(name: str, state: TGNGState) -> bytes:
     """GraphML of the traversable graph (scalar attributes only: p0.. x y, experience, m0..)."""
     sg = SensorimotorGraph.from_state(state)
-    g = nx.DiGraph(name=name)
+    g: nx.DiGraph[int] = nx.DiGraph(name=name)
     for i, w in enumerate(sg.nodes):
         attrs = {f"p{k}": float(v) for k, v in enumerate(w)}
         if len(w) >= 2:
