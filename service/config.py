@@ -36,6 +36,11 @@ class Settings(BaseSettings):
         description="Most neighbours of one node in an imported map, or after an ingest "
         "(422 degree_too_large past it): the learner keeps a dense row of that width per node.",
     )
+    body_timeout_s: float = Field(
+        10.0,
+        gt=0,
+        description="Longest wait for the next part of a request body (408 past it).",
+    )
     max_k: int = Field(1000, ge=1, description="Largest k accepted by /locate.")
     plan_cache_size: int = Field(
         256, ge=0, description="Goal activations kept per map version for /act and /plan."

@@ -82,7 +82,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodySizeLimit, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s
+    )
     # The read path first: FastAPI matches an included router's routes one by one, so the
     # routes an agent calls at every step are tried before all others.
     for module in (navigation, health, maps, snapshots, observations):

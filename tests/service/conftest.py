@@ -154,6 +154,22 @@ def live_url(settings: Settings) -> Iterator[str]:
 
 
 @pytest.fixture
+def make_live_url(settings: Settings) -> Iterator[Callable[..., str]]:
+    """Start real servers on the test database with settings overridden; their base URLs."""
+    servers: list[LiveServer] = []
+
+    def make(**overrides: Any) -> str:
+        server = LiveServer(create_app(settings.model_copy(update=overrides)))
+        url = server.__enter__()
+        servers.append(server)
+        return url
+
+    yield make
+    for server in servers:
+        server.__exit__(None, None, None)
+
+
+@pytest.fixture
 def http(live_url: str) -> Iterator[httpx.Client]:
     """An HTTP client of the live server."""
     with httpx.Client(base_url=live_url, timeout=60) as c:

@@ -4,6 +4,7 @@ a map's invariants, and every map can still be read, exported and imported again
 import asyncio
 import copy
 import json
+import socket
 import sqlite3
 import threading
 import time
@@ -11,6 +12,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -503,6 +505,60 @@ def test_a_full_ingest_fits_the_size_bound(client: TestClient, settings: Any) ->
     assert r.status_code == 200, r.text
 
 
+# ------------------------------------------------------------------ 7. bodies that never come
+def _raw_exchange(url: str, head: bytes, pieces: list[bytes], gap_s: float) -> tuple[bytes, float]:
+    """Send ``head`` then ``pieces`` ``gap_s`` apart on a raw socket; everything the server sends
+    until it closes the connection, and how long after the last piece it closed."""
+    parts = urlsplit(url)
+    with socket.create_connection((parts.hostname, parts.port), timeout=10) as sock:
+        sock.sendall(head)
+        for piece in pieces:
+            time.sleep(gap_s)
+            sock.sendall(piece)
+        sent = time.monotonic()
+        data = b""
+        while chunk := sock.recv(65536):  # socket.timeout after 10 s fails the test
+            data += chunk
+        return data, time.monotonic() - sent
+
+
+def _request(path: str, length: int, extra: str = "") -> bytes:
+    return (
+        f"POST {path} HTTP/1.1\r\nHost: test\r\nContent-Type: application/json\r\n"
+        f"{extra}Content-Length: {length}\r\n\r\n"
+    ).encode()
+
+
+@pytest.fixture
+def slow_url(make_live_url: Callable[..., str]) -> str:
+    return make_live_url(body_timeout_s=0.5)
+
+
+@pytest.mark.parametrize("route", ["/v1/maps", "/v1/maps/import", "observations", "plan"])
+def test_a_body_that_stops_coming_is_a_408_and_the_connection_closes(
+    slow_url: str, route: str
+) -> None:
+    with httpx.Client(base_url=slow_url) as c:
+        map_id = new_map(c)
+    path = route if route.startswith("/") else f"/v1/maps/{map_id}/{route}"
+    data, waited = _raw_exchange(slow_url, _request(path, 1000), [b'{"observations": ['], 0.0)
+    head, _, body = data.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 408 "), data
+    assert b"content-type: application/problem+json" in head.lower()
+    assert b"connection: close" in head.lower()
+    problem = json.loads(body)
+    assert problem["status"] == 408 and problem["code"] == "request_timeout", problem
+    assert 0.4 <= waited < 5, waited
+
+
+def test_a_slow_but_steady_body_is_read(slow_url: str) -> None:
+    body = json.dumps({"name": "slow", "sensor_dim": 2}).encode()
+    pieces = [body[i : i + 8] for i in range(0, len(body), 8)]
+    head = _request("/v1/maps", len(body), "Connection: close\r\n")
+    data, _ = _raw_exchange(slow_url, head, pieces, 0.2)  # 1.2 s in all, 0.2 s between parts
+    assert data.startswith(b"HTTP/1.1 201 "), data
+
+
 # ------------------------------------------------------------------ 8. names
 BAD_NAMES = ["a\u0000b", "\u0000", "tab\there", "line\n", "bell\u0007", "del\u007f", "c1\u0085"]
 
@@ -660,3 +716,113 @@ def test_a_delete_waits_for_the_write_lock(
     waiter.join(timeout=60)
     assert result["status"] == 204
     assert http.get(f"/v1/maps/{map_id}").status_code == 404
+
+
+# ------------------------------------------------------------------ all of issue 9, as a list
+def _snap_with(edit: Callable[[dict], None]) -> Callable[[dict], bytes]:
+    def make(snap: dict) -> bytes:
+        data = copy.deepcopy(snap)
+        edit(data)
+        return json.dumps(data).encode()
+
+    return make
+
+
+def _plan(**constraints: Any) -> bytes:
+    return json.dumps(
+        {"start": {"node": 0}, "goal": {"node": 1}, "constraints": constraints}
+    ).encode()
+
+
+def _learner(key: str, value: Any) -> Callable[[dict], None]:
+    return lambda d: d["graph"]["learner"].__setitem__(key, value)
+
+
+def _obs(*values: float) -> bytes:
+    return json.dumps({"observations": [{"sensor": list(values), "motor": [1, 0]}]}).encode()
+
+
+def _nd(*values: float) -> bytes:
+    return json.dumps({"sensor": list(values), "motor": [1, 0]}).encode() + b"\n"
+
+
+def _edge(ends: list[int]) -> Callable[[dict], None]:
+    def edit(d: dict) -> None:
+        d["graph"]["learner"]["edges"][0] = ends
+
+    return edit
+
+
+def _duplicate(d: dict) -> None:
+    _duplicate_edge(d["graph"]["learner"])
+
+
+def _name(name: str) -> Callable[[dict], None]:
+    return lambda d: d["graph"].__setitem__("name", name)
+
+
+def _star(d: dict) -> None:
+    d.clear()
+    d.update(star(51))
+
+
+ISSUE_9: list[tuple[str, str, dict, Callable[[dict], bytes], int, str]] = [
+    ("observations", "json", JSON, lambda s: _obs(1e200, 0), 422, "invalid_observation"),
+    ("observations", "json", JSON, lambda s: _obs(1.4e154, 0), 422, "invalid_observation"),
+    ("observations", "ndjson", NDJSON, lambda s: _nd(1e200, 0), 422, "invalid_observation"),
+    ("observations", "steps", JSON, lambda s: b'{"observations": [], "expected_steps": '
+     + str(2**63).encode() + b"}", 409, "steps_mismatch"),
+    ("plan", "sensor", JSON, lambda s: b'{"start": {"sensor": [1e200, 0]}, "goal": {"node": 0}}',
+     422, "invalid_request"),
+    ("act", "sensor", JSON, lambda s: b'{"sensor": [1e200, 0], "goal": {"node": 0}}',
+     422, "invalid_request"),
+    ("locate", "sensor", JSON, lambda s: b'{"sensor": [1e200, 0]}', 422, "invalid_request"),
+    ("plan", "centre", JSON, lambda s: _plan(avoid_regions=[{"center": [1e308, 1e308],
+                                                             "radius": 1}]),
+     422, "invalid_request"),
+    ("plan", "radius", JSON, lambda s: _plan(avoid_regions=[{"center": [0, 0], "radius": 1e308}]),
+     422, "invalid_request"),
+    ("plan", "regions", JSON, lambda s: _plan(avoid_regions=[{"center": [0, 0], "radius": 1}]
+                                              * 2000), 422, "invalid_request"),
+    ("plan", "nodes", JSON, lambda s: _plan(avoid_nodes=[0] * 10_001), 422, "invalid_request"),
+    ("import", "missing", JSON, _snap_with(lambda d: _edge([0, len(d["nodes"])])(d)), 422,
+     "invalid_snapshot"),
+    ("import", "-1", JSON, _snap_with(_edge([0, -1])), 422, "invalid_snapshot"),
+    ("import", "duplicate", JSON, _snap_with(_duplicate), 422, "invalid_snapshot"),
+    ("import", "edge id", JSON, _snap_with(lambda d: d["graph"]["learner"]["edge_ids"]
+                                           .__setitem__(-1, 2**63)), 422, "invalid_snapshot"),
+    ("import", "n_steps", JSON, _snap_with(_learner("n_steps", 2**63)), 422, "invalid_snapshot"),
+    ("import", "star", JSON, _snap_with(_star), 422, "degree_too_large"),
+    ("import", "name", JSON, _snap_with(_name("x\u0000y")), 422, "invalid_snapshot"),
+    ("import", "previous", JSON, _snap_with(_learner("previous_input", [0, 1e300])), 422,
+     "invalid_snapshot"),
+    ("maps", "name", JSON, lambda s: b'{"name": "a\\u0000b", "sensor_dim": 2}', 422,
+     "invalid_request"),
+    ("observations", "size", JSON, lambda s: json.dumps(
+        {"observations": as_observations(walk(4000))}).encode(), 413, "body_too_large"),
+    ("observations", "lines", NDJSON, lambda s: _nd(0, 0) * 501, 413, "too_many_observations"),
+    ("observations", "values", JSON, lambda s: b'{"observations": [{"sensor": ['
+     + b"0," * 20_000 + b'0]}]}', 413, "too_many_observations"),
+]
+
+
+def test_issue_9_hostile_bodies(make_client: Callable[..., TestClient]) -> None:
+    client = make_client(max_degree_import=50)
+    map_id = new_map(client, "target")
+    stream = walk(80)
+    obs = {"observations": as_observations(stream, 0, 60)}
+    assert client.post(f"/v1/maps/{map_id}/observations", json=obs).status_code == 200
+    snap_bytes = client.get(f"/v1/maps/{map_id}/snapshot").content
+    snap = json.loads(snap_bytes)
+    paths = {"import": "/v1/maps/import", "maps": "/v1/maps"}
+    for route, what, headers, make, status, code in ISSUE_9:
+        path = paths.get(route, f"/v1/maps/{map_id}/{route}")
+        r = client.post(path, content=make(snap), headers=headers)
+        assert r.status_code == status, (route, what, r.text)
+        assert_problem(r, status, code)
+        assert client.get(f"/v1/maps/{map_id}/snapshot").content == snap_bytes, (route, what)
+        assert_round_trips(client, map_id)
+    rest = {"observations": as_observations(stream, 60), "expected_steps": 60}
+    r = client.post(f"/v1/maps/{map_id}/observations", json=rest)
+    assert r.status_code == 200 and r.json()["steps"] == 80, r.text
+    assert_round_trips(client, map_id)
