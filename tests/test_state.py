@@ -58,6 +58,7 @@ def _swap(a: np.ndarray, k: int, value) -> np.ndarray:
         (lambda s: {"previous_winner": s.n_nodes}, "previous_winner"),
         (lambda s: {"error": float("nan")}, "error"),
         (lambda s: {"previous_input": None}, "previous_input"),
+        (lambda s: {"previous_input": np.array([1e200, 0.0])}, "previous_input"),
         (lambda s: {"params": {"theta": -1}}, "params: theta"),
         (lambda s: {"params": {"alpha": 1}}, "params"),
         (lambda s: {"age": s.age[:-1].copy()}, "age must be"),

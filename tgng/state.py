@@ -229,8 +229,10 @@ class TGNGState:
                 raise InvalidState(
                     "a state without nodes has no edges, steps, previous winner or input"
                 )
-        elif prev is None or prev.shape != (d,) or not np.isfinite(prev).all():
-            raise InvalidState(f"previous_input must be {d} finite numbers")
+        elif (prev is None or prev.shape != (d,) or not np.isfinite(prev).all()
+              or np.abs(prev).max() > MAX_VALUE):
+            raise InvalidState(f"previous_input must be {d} finite numbers within "
+                               f"{MAX_VALUE:g} in magnitude")
         if self.version != STATE_VERSION:
             raise InvalidState(f"unsupported state version {self.version!r}")
         return self
