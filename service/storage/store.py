@@ -170,6 +170,7 @@ def create_map(session: Session, *, name: str, state: TGNGState) -> Map:
     row = Map(name=name, version=1)
     session.add(row)
     _write_header(row, state)
+    row.created_at = row.updated_at  # one moment: a new map was never updated after it began
     session.flush()
     insert_state(session, row, state)
     return row

@@ -15,7 +15,7 @@ def test_create_with_defaults(client: TestClient) -> None:
     assert body["name"] == "lab" and body["sensor_dim"] == 3 and body["motor_dim"] == 2
     assert body["params"] == TGNG().get_params()
     assert (body["version"], body["nodes"], body["edges"], body["steps"]) == (1, 0, 0, 0)
-    assert body["created_at"] and body["updated_at"]
+    assert body["created_at"] == body["updated_at"]  # one moment, never updated before created
 
 
 def test_create_with_params_read_list_delete(client: TestClient) -> None:
