@@ -96,3 +96,26 @@ class Edge(Base):
     # float64 little-endian mean motor vectors, source->target and target->source.
     motor_forward: Mapped[bytes] = mapped_column(LargeBinary)
     motor_backward: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class ApiKey(Base):
+    """One API key: never the token itself, only its salted SHA-256 and a short prefix.
+
+    A key is revoked, never deleted: once any row exists the service requires a key (see
+    docs/security.md), so revoking the last key closes the service rather than opening it.
+    """
+
+    __tablename__ = "api_keys"
+    __table_args__ = {"sqlite_autoincrement": True}
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(NAME_MAX_LENGTH))
+    # The token's public part (``tgng_<prefix>_<secret>``): identifies it in listings and finds
+    # its row; not a secret.
+    prefix: Mapped[str] = mapped_column(String(16), unique=True)
+    # Hex of 16 random bytes, and hex SHA-256 of salt + token.
+    salt: Mapped[str] = mapped_column(String(32))
+    token_hash: Mapped[str] = mapped_column(String(64))
+    scope: Mapped[str] = mapped_column(String(16))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

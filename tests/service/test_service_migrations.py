@@ -16,7 +16,7 @@ from service.storage import db, store
 from tgng.learner import TGNG
 from tgng.world import explore
 
-TABLES = {"maps", "nodes", "edges"}
+TABLES = {"maps", "nodes", "edges", "api_keys"}
 
 
 def _tables(engine) -> set[str]:
