@@ -1,12 +1,15 @@
-"""The `tgng serve` and `tgng explore` subcommands; their module imports nothing optional."""
+"""The `tgng serve`, `tgng explore` and `tgng keys` subcommands; their module imports nothing
+optional."""
 
 import argparse
 import errno
 import http.client
 import importlib.util
+import ipaddress
 import os
 import re
 import socket
+import sys
 import threading
 import time
 from typing import Any
@@ -90,6 +93,12 @@ def add_serve_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--log-level", choices=LOG_LEVELS, default="info", help="uvicorn log level (default: info)"
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="serve without API keys on a non-loopback --host while none exists (see "
+        "docs/security.md); without it such a start is refused",
     )
     p.set_defaults(func=cmd_serve)
 
@@ -204,8 +213,26 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if args.database_url:
         os.environ["TGNG_DATABASE_URL"] = args.database_url  # read by every worker's settings
-    shown = _migrate(_settings())
+    settings = _settings()
+    shown = _migrate(settings)
+    if not _any_key(settings):
+        if not (args.insecure or _is_loopback(args.host)):
+            raise CLIError(
+                f"no API key exists, so {args.host} would serve anyone without one: create a key "
+                "with `tgng keys create`, listen on 127.0.0.1, or pass --insecure"
+            )
+        if args.insecure:
+            os.environ["TGNG_INSECURE"] = "true"  # read by every worker's settings
+        open_to = "on every address (--insecure)" if args.insecure else "on loopback"
+        warning = (
+            f"tgng serve: warning: no API key exists: requests are served without one {open_to} "
+            "until `tgng keys create` makes one"
+        )
+    else:
+        warning = None
     _check_port(args.host, args.port)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     url = f"http://{f'[{args.host}]' if ':' in args.host else args.host}:{args.port}"
     stop = _print_when_answering(
         args.host,
@@ -224,6 +251,174 @@ def cmd_serve(args: argparse.Namespace) -> int:
         )
     finally:
         stop.set()
+    return 0
+
+
+def _is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (or ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def _database_error(settings: Any, exc: Exception) -> CLIError:
+    """A one-line error for a database that cannot be used."""
+    from sqlalchemy.exc import DBAPIError
+
+    cause = exc.orig if isinstance(exc, DBAPIError) else exc
+    reason = _one_line(str(cause).split("(Background on this error")[0]) or type(cause).__name__
+    return CLIError(
+        f"cannot use the database {_shown_url(settings.database_url)}: {reason} "
+        "(check --database-url or $TGNG_DATABASE_URL)"
+    )
+
+
+def _any_key(settings: Any) -> bool:
+    """Whether the (migrated) database holds any API key, revoked or not."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.storage import db, keys
+
+    try:
+        engine = db.make_engine(settings, pool_size=1)
+        try:
+            return keys.any_key(engine)
+        finally:
+            engine.dispose()
+    except SQLAlchemyError as exc:
+        raise _database_error(settings, exc) from exc
+
+
+def add_keys_parser(subparsers: Any) -> None:
+    """Register `tgng keys create|list|revoke`: the service's API keys."""
+    p = subparsers.add_parser(
+        "keys",
+        help="create, list and revoke the service's API keys" + _needs(SERVE_MODULES),
+        description="Manage the API keys of the map service, in its database. Scopes nest: "
+        "read (locate, plan, act, snapshots, reading maps), write (also create, ingest, "
+        "import), admin (also delete). Once any key exists every route but /health and the "
+        "docs needs one. Needs the service extra: " + EXTRA + ".",
+    )
+    sub = p.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
+    url_help = "SQLAlchemy URL (default: $TGNG_DATABASE_URL or sqlite:///./tgng.sqlite)"
+    create = sub.add_parser(
+        "create",
+        help="make a key and print its token, once",
+        description="Make a key. Its token is printed once, alone on stdout "
+        "(TOKEN=$(tgng keys create ...)); only its salted hash is stored.",
+    )
+    create.add_argument("--name", default="", help="what the key is for (default: none)")
+    create.add_argument(
+        "--scope", choices=("read", "write", "admin"), default="read", help="default: read"
+    )
+    create.add_argument("--database-url", default=None, help=url_help)
+    create.set_defaults(func=cmd_keys_create)
+    listing = sub.add_parser(
+        "list", help="list the keys (never their tokens)", description="List every key."
+    )
+    listing.add_argument("--database-url", default=None, help=url_help)
+    listing.set_defaults(func=cmd_keys_list)
+    revoke = sub.add_parser(
+        "revoke",
+        help="revoke a key by id or prefix",
+        description="Revoke a key; running workers refuse it within TGNG_AUTH_CACHE_TTL_S "
+        "seconds. The key stays listed; keys are never deleted.",
+    )
+    revoke.add_argument("key", help="the key's id or prefix (as `tgng keys list` shows)")
+    revoke.add_argument("--database-url", default=None, help=url_help)
+    revoke.set_defaults(func=cmd_keys_revoke)
+
+
+def _keys_session(args: argparse.Namespace) -> Any:
+    """Settings for a keys command, its database migrated; a sessionmaker on it."""
+    require_extra(SERVE_MODULES)
+    if args.database_url:
+        os.environ["TGNG_DATABASE_URL"] = args.database_url
+    settings = _settings()
+    _migrate(settings)
+    from service.storage import db
+
+    return settings, db.make_sessionmaker(db.make_engine(settings, pool_size=1))
+
+
+def _key_line(row: Any) -> str:
+    revoked = "-" if row.revoked_at is None else f"{row.revoked_at:%Y-%m-%dT%H:%M:%SZ}"
+    return (
+        f"{row.id:>4}  tgng_{row.prefix}  {row.scope:<5}  {row.created_at:%Y-%m-%dT%H:%M:%SZ}"
+        f"  {revoked:<20}  {row.name}"
+    )
+
+
+def cmd_keys_create(args: argparse.Namespace) -> int:
+    """Make a key; its token on stdout, what it is on stderr."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.storage import keys
+
+    settings, factory = _keys_session(args)
+    name = _one_line(args.name)[:200]
+    try:
+        with factory() as session:
+            row, token = keys.create_key(session, name, args.scope)
+            session.commit()
+            key_id, prefix = row.id, row.prefix
+    except SQLAlchemyError as exc:
+        raise _database_error(settings, exc) from exc
+    finally:
+        factory.kw["bind"].dispose()
+    print(
+        f"created key {key_id} (tgng_{prefix}, scope {args.scope}); its token, shown only "
+        "now, follows on stdout",
+        file=sys.stderr,
+    )
+    print(token)
+    return 0
+
+
+def cmd_keys_list(args: argparse.Namespace) -> int:
+    """Every key: id, prefix, scope, created, revoked, name. Never a token."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.storage import keys
+
+    settings, factory = _keys_session(args)
+    try:
+        with factory() as session:
+            rows = keys.list_keys(session)
+            lines = [_key_line(r) for r in rows]
+    except SQLAlchemyError as exc:
+        raise _database_error(settings, exc) from exc
+    finally:
+        factory.kw["bind"].dispose()
+    print(f"{'id':>4}  {'prefix':<13}  scope  {'created':<20}  {'revoked':<20}  name")
+    for line in lines:
+        print(line)
+    return 0
+
+
+def cmd_keys_revoke(args: argparse.Namespace) -> int:
+    """Revoke a key by id or prefix (with or without ``tgng_``)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.storage import keys
+
+    settings, factory = _keys_session(args)
+    ref = args.key.removeprefix("tgng_")
+    try:
+        with factory() as session:
+            row = keys.revoke_key(session, ref)
+            session.commit()
+            found = None if row is None else (row.id, row.prefix)
+    except SQLAlchemyError as exc:
+        raise _database_error(settings, exc) from exc
+    finally:
+        factory.kw["bind"].dispose()
+    if found is None:
+        raise CLIError(f"no key with id or prefix {args.key!r} (see `tgng keys list`)")
+    print(f"revoked key {found[0]} (tgng_{found[1]})")
     return 0
 
 

@@ -51,6 +51,35 @@ class Settings(BaseSettings):
     pool_size: int = Field(
         20, ge=1, description="Pooled connections kept per worker (and as many again on bursts)."
     )
+    auth_cache_ttl_s: float = Field(
+        5.0,
+        gt=0,
+        description="How long a worker trusts its cached verdict on an API key (a revocation "
+        "takes effect within it), and its answer to whether any key exists.",
+    )
+    insecure: bool = Field(
+        False,
+        description="While no API key exists, serve requests without a key on any address, "
+        "not only on loopback (tgng serve --insecure).",
+    )
+    cors_origins: str = Field(
+        "",
+        description="Comma-separated origins a browser may call the API from ('*': any); "
+        "empty (the default): no CORS headers.",
+    )
+    rate_limit_per_s: float = Field(
+        0.0,
+        ge=0,
+        description="Requests per second per API key in each worker (429 past it); 0: no limit.",
+    )
+    rate_limit_burst: int = Field(
+        50, ge=1, description="Requests one key may make at once before the rate applies."
+    )
+    max_in_flight: int = Field(
+        0,
+        ge=0,
+        description="Requests a worker serves at once (503 overloaded past it); 0: no limit.",
+    )
 
 
 @lru_cache

@@ -14,6 +14,7 @@ from service.exceptions import (
     DatabaseUnavailable,
     DegreeTooLarge,
     DimensionMismatch,
+    Forbidden,
     InvalidConstraints,
     InvalidContentLength,
     InvalidObservation,
@@ -24,9 +25,12 @@ from service.exceptions import (
     MapEmpty,
     MapNotFound,
     NotTwoDimensional,
+    Overloaded,
+    RateLimited,
     StepsMismatch,
     TooManyNodes,
     TooManyObservations,
+    Unauthorized,
     UnknownNode,
     UnsupportedMediaType,
 )
@@ -67,6 +71,10 @@ class Problem(NamedTuple):
 PROBLEMS: dict[type[Exception], Problem] = {
     MalformedJson: Problem(400, "malformed_json", "Malformed json", ("line", "index")),
     InvalidContentLength: Problem(400, "bad_request", "Bad request"),
+    Unauthorized: Problem(
+        401, "unauthorized", "Unauthorized", (), (("WWW-Authenticate", "www_authenticate"),)
+    ),
+    Forbidden: Problem(403, "forbidden", "Forbidden", ("scope", "required_scope")),
     MapNotFound: Problem(404, "map_not_found", "Map not found", ("map_id",)),
     StepsMismatch: Problem(409, "steps_mismatch", "Steps mismatch", ("current_steps", "version")),
     MapEmpty: Problem(409, "map_empty", "Map empty", ("version",)),
@@ -90,7 +98,17 @@ PROBLEMS: dict[type[Exception], Problem] = {
     InvalidConstraints: Problem(422, "invalid_constraints", "Invalid constraints"),
     NoPath: Problem(422, "unreachable", "Unreachable", ("reason",)),
     NotTwoDimensional: Problem(422, "not_two_dimensional", "Not two dimensional"),
+    RateLimited: Problem(
+        429,
+        "rate_limited",
+        "Rate limited",
+        ("retry_after",),
+        (("Retry-After", "retry_after"),),
+    ),
     DatabaseUnavailable: Problem(503, "database_unavailable", "Database unavailable"),
+    Overloaded: Problem(
+        503, "overloaded", "Overloaded", ("retry_after",), (("Retry-After", "retry_after"),)
+    ),
     DatabaseBusy: Problem(
         503,
         "database_busy",

@@ -166,3 +166,36 @@ class InvalidContentLength(ServiceError):
 
     def __init__(self) -> None:
         super().__init__("invalid Content-Length")
+
+
+class Unauthorized(ServiceError):
+    """No API key, or one that is unknown or revoked (``invalid``)."""
+
+    def __init__(self, detail: str, invalid: bool = False) -> None:
+        super().__init__(detail)
+        self.www_authenticate = 'Bearer error="invalid_token"' if invalid else "Bearer"
+
+
+class Forbidden(ServiceError):
+    """A valid key whose ``scope`` does not include ``required_scope``."""
+
+    def __init__(self, detail: str, scope: str, required_scope: str) -> None:
+        super().__init__(detail)
+        self.scope = scope
+        self.required_scope = required_scope
+
+
+class RateLimited(ServiceError):
+    """A key past its request rate (in this worker): retry after ``retry_after`` seconds."""
+
+    def __init__(self, detail: str, retry_after: int = 1) -> None:
+        super().__init__(detail)
+        self.retry_after = max(1, retry_after)
+
+
+class Overloaded(ServiceError):
+    """More requests in flight in this worker than it takes: retry after ``retry_after``."""
+
+    def __init__(self, detail: str, retry_after: int = 1) -> None:
+        super().__init__(detail)
+        self.retry_after = retry_after

@@ -6,6 +6,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.routing import APIRoute
 
@@ -13,11 +14,13 @@ import service
 from service.api.docs import install_docs
 from service.api.middleware import BodySizeLimit
 from service.api.routes import health, maps, navigation, observations, snapshots
+from service.api.security import Authenticate, LoadShed
 from service.config import Settings, get_settings
+from service.domain.auth import Authenticator, RateLimiter, required_scope
 from service.domain.learning import LearnerCache, warm_up
 from service.domain.views import ViewCache
 from service.errors import install_error_handlers
-from service.storage import db
+from service.storage import db, keys
 
 DESCRIPTION = (
     "Persisted TGNG sensorimotor maps: learn from sensor streams, locate, plan and act. "
@@ -41,8 +44,42 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
             schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
             schemas.update(schema.pop("$defs", {}))
             schemas[model.__name__] = schema
+        _declare_security(spec)
         app.openapi_schema = spec
     return app.openapi_schema
+
+
+SECURITY_SCHEME = "HTTPBearer"
+_AUTH_RESPONSES = {
+    "401": {"description": "No API key, or an unknown or revoked one (WWW-Authenticate: Bearer)"},
+    "403": {"description": "The API key's scope does not include the one this call needs"},
+    "429": {"description": "This key's request rate in this worker is exceeded (Retry-After)"},
+}
+
+
+def _declare_security(spec: dict[str, Any]) -> None:
+    """The bearer scheme, and each operation's requirement: the scope
+    :func:`service.domain.auth.required_scope` gives it (OpenAPI 3.1 lets a non-OAuth scheme
+    list roles), or none for the public ones."""
+    spec["components"]["securitySchemes"] = {
+        SECURITY_SCHEME: {
+            "type": "http",
+            "scheme": "bearer",
+            "description": "An API key made by `tgng keys create`, sent as "
+            "`Authorization: Bearer <token>`. Scopes nest: admin includes write, write "
+            "includes read. While no key exists, loopback requests need none.",
+        }
+    }
+    for path, operations in spec["paths"].items():
+        for method, operation in operations.items():
+            needed = required_scope(method.upper(), path)
+            if needed is None:
+                operation["security"] = []
+                continue
+            operation["security"] = [{SECURITY_SCHEME: [needed]}]
+            responses = operation.setdefault("responses", {})
+            for code, response in _AUTH_RESPONSES.items():
+                responses.setdefault(code, response)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -60,6 +97,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = factory
         app.state.views = ViewCache(reader, factory, settings.plan_cache_size)
         app.state.learners = LearnerCache()
+        app.state.auth = Authenticator(
+            lambda token: keys.verify(reader, token),
+            lambda: keys.any_key(reader),
+            settings.auth_cache_ttl_s,
+        )
+        app.state.rate_limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         warm_up()
         # Long-lived startup objects leave the collector's generations: an ingest allocates
         # ~10^5 small objects, and full collections over the whole heap made its time erratic.
@@ -85,6 +128,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(
         BodySizeLimit, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s
     )
+    # Outermost last: CORS (so that preflights need no key), load shedding, then API keys.
+    app.add_middleware(Authenticate, insecure=settings.insecure)
+    if settings.max_in_flight > 0:
+        app.add_middleware(LoadShed, limit=settings.max_in_flight)
+    origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
+    if origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type"],
+            expose_headers=["Location", "Retry-After", "WWW-Authenticate"],
+            max_age=600,
+        )
     # The read path first: FastAPI matches an included router's routes one by one, so the
     # routes an agent calls at every step are tried before all others.
     for module in (navigation, health, maps, snapshots, observations):

@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     they run (see :mod:`service.cli`).
     """
     # Imported here, not at the top: both modules import this one.
-    from service.cli import add_explore_parser, add_serve_parser
+    from service.cli import add_explore_parser, add_keys_parser, add_serve_parser
     from tgng.experiments import add_parser as add_experiment_parser
 
     debug = "show the traceback of an error rather than its one-line message"
@@ -402,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_experiment_parser(sub)
     add_serve_parser(sub)
     add_explore_parser(sub)
+    add_keys_parser(sub)
     for command in sub.choices.values():  # --debug after the command name too
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help=debug)
