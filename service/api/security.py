@@ -6,13 +6,17 @@ round trip (see :class:`service.domain.auth.Authenticator`).
 """
 
 import ipaddress
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from anyio import to_thread
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.domain.auth import Authenticator, RateLimiter, required_scope
 from service.errors import render
-from service.exceptions import Overloaded, ServiceError, Unauthorized
+from service.exceptions import DatabaseUnavailable, Overloaded, ServiceError, Unauthorized
+
+T = TypeVar("T")
 
 
 def is_local(server: tuple[str, int | None] | None) -> bool:
@@ -33,6 +37,16 @@ def bearer_token(scope: Scope) -> str | None:
             kind, _, token = value.decode("latin-1").partition(" ")
             return token.strip() if kind.lower() == "bearer" else ""
     return None
+
+
+async def _ask(fn: Callable[..., T], *args: Any) -> T:
+    """A key check's database call, in the threadpool; 503 if the database does not answer."""
+    try:
+        return await to_thread.run_sync(fn, *args)
+    except Exception as exc:  # any failure to reach the database (driver errors included)
+        raise DatabaseUnavailable(
+            f"cannot check the API key: the database is not reachable ({type(exc).__name__})"
+        ) from exc
 
 
 class Authenticate:
@@ -69,7 +83,7 @@ class Authenticate:
             if token is None:  # no Authorization at all: allowed while no key exists, locally
                 exist = auth.keys_known_to_exist()
                 if exist is None:
-                    exist = await to_thread.run_sync(auth.keys_exist)
+                    exist = await _ask(auth.keys_exist)
                     auth.learn_keys_exist(exist)
                 if not exist:
                     if self.insecure or is_local(scope.get("server")):
@@ -83,7 +97,7 @@ class Authenticate:
         digest = auth.digest(token)
         hit, key = auth.cached(digest)
         if not hit:
-            key = await to_thread.run_sync(auth.lookup, token)
+            key = await _ask(auth.lookup, token)
             auth.remember(digest, key)
         auth.check_scope(key, needed, has_token=True)
         assert key is not None

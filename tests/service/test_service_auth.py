@@ -388,3 +388,18 @@ def test_load_shedding_is_a_setting(start: Callable[..., TestClient]) -> None:
     shed = [m for m in client.app.user_middleware if m.cls is LoadShed]  # type: ignore[attr-defined]
     assert len(shed) == 1 and shed[0].kwargs == {"limit": 1}
     assert not [m for m in start().app.user_middleware if m.cls is LoadShed]  # type: ignore[attr-defined]
+
+
+def test_a_database_that_does_not_answer_a_key_check_is_503(
+    start: Callable[..., TestClient], auth_settings: Settings
+) -> None:
+    start()
+    _, token = make_key(auth_settings, "read")
+    client = start()
+    auth = client.app.state.auth  # type: ignore[attr-defined]
+
+    def down(_token: str) -> None:
+        raise OSError("connection refused")
+
+    auth.lookup = down
+    assert_problem(client.get("/v1/maps", headers=bearer(token)), 503, "database_unavailable")
