@@ -16,9 +16,10 @@ exp : (cap_edges, 2)     experience exp_uv (traversals u -> v) and exp_vu
 mv : (cap_edges, 2, m)   mean motor vector of u -> v and of v -> u
 age : (cap_edges,)       steps since the edge last learned (GNG steps 4 and 8)
 counts : int64[3]        [n_nodes, edge slots used (removed edges included), next edge id]
-node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   1 where a node or an edge slot
-                         changed (added, learned, aged, removed) since the estimator last
-                         cleared the flags: what a store must write
+node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   flags since the estimator last
+                         cleared them, what a store must write: a node's bit CHANGED where
+                         it was added or moved, its bit AGED where it won a step (so all its
+                         edges aged); an edge slot's 1 where it was added, learned or removed
 
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.
@@ -33,12 +34,21 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
+
+from tgng._grid import grid_insert, grid_move, grid_nearest, nearest
+
+__all__ = ["learn", "mam_update", "nearest", "FULL_NODES", "FULL_EDGES", "FULL_DEGREE",
+           "FULL_INDEX"]
 
 #: Return codes (besides the number of rows consumed): why a call stopped early.
 FULL_NODES = 1
 FULL_EDGES = 2
 FULL_DEGREE = 3
+FULL_INDEX = 4  # the winner-search grid needs building or rebuilding (see tgng._grid)
+
+#: Bits of node_dirty.
+CHANGED = 1
+AGED = 2
 
 
 @numba.njit(cache=True, inline="always")
@@ -48,23 +58,6 @@ def _dist(W, i, x):
         t = W[i, k] - x[k]
         s += t * t
     return math.sqrt(s)
-
-
-@numba.njit(cache=True)
-def nearest(W, n, x):
-    """Index and Euclidean distance of the node nearest to ``x`` among the first ``n``."""
-    best = -1
-    best_s = np.inf
-    d = x.shape[0]
-    for i in range(n):
-        s = 0.0
-        for k in range(d):
-            t = W[i, k] - x[k]
-            s += t * t
-        if s < best_s:
-            best_s = s
-            best = i
-    return best, math.sqrt(best_s)
 
 
 @numba.njit(cache=True, inline="always")
@@ -148,7 +141,6 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
     """GNG steps 4 and 8: age the winner's edges; remove those older than max_age."""
     for k in range(degree[s1]):
         age[adj_edge[s1, k]] += 1.0
-        edge_dirty[adj_edge[s1, k]] = 1
     k = 0
     while k < degree[s1]:
         e = adj_edge[s1, k]
@@ -162,7 +154,8 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
 def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
           age_transitions, adapt,
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
-          node_dirty, edge_dirty, cand, delta_d):
+          node_dirty, edge_dirty, cand, delta_d,
+          index_min, h, gnext, gcell, hkeys, hhead, gint):
     """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
 
     ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
@@ -173,6 +166,11 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     steps where the winner changes. ``adapt`` > 0 moves the winner's prototype that
     fraction of the way to the input (GNG step 6, the winner only).
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
+
+    From ``index_min`` nodes on (0: never) the winner search uses the grid of
+    :mod:`tgng._grid` (``h``, ``gnext`` ... ``gint``), which finds exactly the scan's
+    winner; the call returns ``FULL_INDEX`` at the start of a row when the grid must be
+    built or rebuilt (it is off, or the nodes doubled since it was built).
     """
     n_rows = X.shape[0]
     cap_nodes = W.shape[0]
@@ -188,12 +186,16 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             return t - start, FULL_NODES
         if counts[1] + 2 > ends.shape[0]:
             return t - start, FULL_EDGES
+        # gint = [nodes at the last build, cells, active, the last build failed]
+        if index_min > 0 and n >= index_min and (
+                n >= 2 * gint[0] or (gint[2] == 0 and gint[3] == 0)):
+            return t - start, FULL_INDEX
         if first:
             # Step 1 (changed): the map starts with one node at the first input.
             for k in range(x.shape[0]):
                 W[0, k] = x[k]
             counts[0] = 1
-            node_dirty[0] = 1
+            node_dirty[0] |= CHANGED
             prev[0] = 0
             prev[1] += 1
             for k in range(x.shape[0]):
@@ -201,7 +203,10 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             t += 1
             continue
         # Step 3, first winner: the node nearest to the current input.
-        s1, d = nearest(W, n, x)
+        if gint[2] == 1:
+            s1, d = grid_nearest(W, n, x, h, gnext, hkeys, hhead)
+        else:
+            s1, d = nearest(W, n, x)
         s2 = prev[0]  # Step 3, second winner: the previous iteration's nearest node.
         if degree[s1] + 2 > adj.shape[1] or (s2 >= 0 and degree[s2] + 2 > adj.shape[1]):
             return t - start, FULL_DEGREE
@@ -232,7 +237,9 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             for k in range(x.shape[0]):
                 W[r, k] = x[k]
             counts[0] = n + 1
-            node_dirty[r] = 1
+            node_dirty[r] |= CHANGED
+            if gint[2] == 1 and not grid_insert(W, r, h, gnext, gcell, hkeys, hhead, gint):
+                gint[2] = 0  # off until rebuilt: the scan serves meanwhile
             _add_edge(counts, ends, eid, edge_dirty, adj, adj_edge, degree, r, s1)
             s1 = r
             d = 0.0
@@ -241,9 +248,12 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             # GNG step 6, the winner only: w_s1 <- w_s1 + adapt (x - w_s1)
             for k in range(x.shape[0]):
                 W[s1, k] += adapt * (x[k] - W[s1, k])
-            node_dirty[s1] = 1
+            node_dirty[s1] |= CHANGED
+            if gint[2] == 1 and not grid_move(W, s1, h, gnext, gcell, hkeys, hhead, gint):
+                gint[2] = 0
         if not reset and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
+            node_dirty[s1] |= AGED  # every edge of s1 changed: one flag, not one per edge
         if not reset and s1 != s2:
             motor = M[t]
             if not trajectory:

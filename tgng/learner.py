@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from tgng import _grid
 from tgng import _tgng_kernel as _k
 from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFittedError
 from tgng.graph import SensorimotorGraph
@@ -344,6 +345,8 @@ class TGNG:
                 self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,
                 self._exp, self._mv, self._age, self._counts, self._scalars, self._prev,
                 self._prev_x, self._node_dirty, self._edge_dirty, self._cand, self._delta_d,
+                self._INDEX_MIN_NODES if X.shape[1] >= 2 else 0, self._grid_h, self._gnext,
+                self._gcell, self._hkeys, self._hhead, self._gint,
             )
             start += done
             if code:
@@ -370,6 +373,13 @@ class TGNG:
         self._prev = np.array([-1, 0], dtype=np.int64)
         self._prev_x = np.zeros(d)
         self._removed: list[np.ndarray] = []  # ids of removed edges compaction dropped
+        # The winner-search grid (tgng._grid), built by the kernel's FULL_INDEX request.
+        self._grid_h = 1.0
+        self._gnext = np.full(nodes, -1, dtype=np.int64)
+        self._gcell = np.zeros((nodes, 2), dtype=np.int64)
+        self._hkeys = np.zeros((2, 2), dtype=np.int64)
+        self._hhead = np.full(2, -1, dtype=np.int64)
+        self._gint = np.zeros(4, dtype=np.int64)
         self._scratch(degree)
 
     def _scratch(self, degree: int) -> None:
@@ -391,6 +401,8 @@ class TGNG:
             self._adj_edge = bigger(self._adj_edge, n, fill=-1)
             self._degree = bigger(self._degree, n)
             self._node_dirty = bigger(self._node_dirty, n)
+            self._gnext = bigger(self._gnext, n, fill=-1)
+            self._gcell = bigger(self._gcell, n)
         elif code == _k.FULL_EDGES:
             self._compact_edges()
             if self._counts[1] > self._ends.shape[0] // 2:
@@ -401,11 +413,32 @@ class TGNG:
                 self._mv = bigger(self._mv, n)
                 self._age = bigger(self._age, n)
                 self._edge_dirty = bigger(self._edge_dirty, n)
+        elif code == _k.FULL_INDEX:
+            self._build_index()
         elif code == _k.FULL_DEGREE:
             n = 2 * self._adj.shape[1]
             self._adj = bigger(self._adj, n, axis=1, fill=-1)
             self._adj_edge = bigger(self._adj_edge, n, axis=1, fill=-1)
             self._scratch(n)
+
+    #: Nodes from which the winner search uses the grid of tgng._grid rather than a scan.
+    _INDEX_MIN_NODES = 1024
+
+    def _build_index(self) -> None:
+        """(Re)build the winner-search grid for the current nodes: cells of about one node
+        each over the first two coordinates, a hash table for twice as many nodes."""
+        n = int(self._counts[0])
+        w = self._W[:n, :2]
+        span = np.ptp(w, axis=0)
+        area = float(span[0] * span[1])
+        h = math.sqrt(area / n) if area > 0 else float(span.max()) / n
+        self._grid_h = h if math.isfinite(h) and h > 0 else 1.0
+        size = 1 << int(8 * n).bit_length()
+        self._hkeys = np.zeros((size, 2), dtype=np.int64)
+        self._hhead = np.full(size, -1, dtype=np.int64)
+        ok = _grid.grid_build(self._W, n, self._grid_h, self._gnext, self._gcell, self._hkeys,
+                              self._hhead, self._gint)
+        self._gint[3] = 0 if ok else 1  # a failed build is tried again when the nodes double
 
     def _compact_edges(self) -> None:
         """Drop the slots of removed edges, keeping the order (and ids) of the others."""
@@ -441,9 +474,13 @@ class TGNG:
         """
         self._check_fitted()
         n, used = int(self._counts[0]), int(self._counts[1])
-        nodes = np.flatnonzero(self._node_dirty[:n]).astype(np.int64)
-        flagged = self._edge_dirty[:used] > 0
+        nodes = np.flatnonzero(self._node_dirty[:n] & _k.CHANGED).astype(np.int64)
         alive = self._ends[:used, 0] >= 0
+        # An edge changed if it was flagged itself, or if one of its nodes won a step (which
+        # aged all its edges).
+        aged = (self._node_dirty & _k.AGED) > 0
+        ends = np.where(alive[:, None], self._ends[:used], 0)
+        flagged = (self._edge_dirty[:used] > 0) | (alive & (aged[ends[:, 0]] | aged[ends[:, 1]]))
         edges = self._eid[:used][flagged & alive]
         removed = np.concatenate([*self._removed, self._eid[:used][flagged & ~alive]])
         self._node_dirty[:] = 0
