@@ -330,18 +330,41 @@ def add_keys_parser(subparsers: Any) -> None:
     revoke.add_argument("key", help="the key's id or prefix (as `tgng keys list` shows)")
     revoke.add_argument("--database-url", default=None, help=url_help)
     revoke.set_defaults(func=cmd_keys_revoke)
+    for action in (create, listing, revoke):  # `tgng keys ACTION ... --debug`, as elsewhere
+        action.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="show the traceback of an error rather than its one-line message",
+        )
 
 
-def _keys_session(args: argparse.Namespace) -> Any:
-    """Settings for a keys command, its database migrated; a sessionmaker on it."""
+def _keys_settings(args: argparse.Namespace) -> Any:
+    """Settings for a keys command, its database migrated."""
     require_extra(SERVE_MODULES)
     if args.database_url:
         os.environ["TGNG_DATABASE_URL"] = args.database_url
     settings = _settings()
     _migrate(settings)
+    return settings
+
+
+def _in_session(settings: Any, work: Any) -> Any:
+    """``work(session)`` in a session on the database; a one-line error if that fails."""
+    from sqlalchemy.exc import SQLAlchemyError
+    from sqlalchemy.orm import Session
+
     from service.storage import db
 
-    return settings, db.make_sessionmaker(db.make_engine(settings, pool_size=1))
+    try:
+        engine = db.make_engine(settings, pool_size=1)
+        try:
+            with Session(engine) as session:
+                return work(session)
+        finally:
+            engine.dispose()
+    except SQLAlchemyError as exc:
+        raise _database_error(settings, exc) from exc
 
 
 def _key_line(row: Any) -> str:
@@ -354,21 +377,14 @@ def _key_line(row: Any) -> str:
 
 def cmd_keys_create(args: argparse.Namespace) -> int:
     """Make a key; its token on stdout, what it is on stderr."""
-    from sqlalchemy.exc import SQLAlchemyError
-
     from service.storage import keys
 
-    settings, factory = _keys_session(args)
-    name = _one_line(args.name)[:200]
-    try:
-        with factory() as session:
-            row, token = keys.create_key(session, name, args.scope)
-            session.commit()
-            key_id, prefix = row.id, row.prefix
-    except SQLAlchemyError as exc:
-        raise _database_error(settings, exc) from exc
-    finally:
-        factory.kw["bind"].dispose()
+    def create(session: Any) -> tuple[int, str, str]:
+        row, token = keys.create_key(session, _one_line(args.name)[:200], args.scope)
+        session.commit()
+        return row.id, row.prefix, token
+
+    key_id, prefix, token = _in_session(_keys_settings(args), create)
     print(
         f"created key {key_id} (tgng_{prefix}, scope {args.scope}); its token, shown only "
         "now, follows on stdout",
@@ -380,19 +396,11 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
 
 def cmd_keys_list(args: argparse.Namespace) -> int:
     """Every key: id, prefix, scope, created, revoked, name. Never a token."""
-    from sqlalchemy.exc import SQLAlchemyError
-
     from service.storage import keys
 
-    settings, factory = _keys_session(args)
-    try:
-        with factory() as session:
-            rows = keys.list_keys(session)
-            lines = [_key_line(r) for r in rows]
-    except SQLAlchemyError as exc:
-        raise _database_error(settings, exc) from exc
-    finally:
-        factory.kw["bind"].dispose()
+    lines = _in_session(
+        _keys_settings(args), lambda session: [_key_line(r) for r in keys.list_keys(session)]
+    )
     print(f"{'id':>4}  {'prefix':<13}  scope  {'created':<20}  {'revoked':<20}  name")
     for line in lines:
         print(line)
@@ -401,21 +409,14 @@ def cmd_keys_list(args: argparse.Namespace) -> int:
 
 def cmd_keys_revoke(args: argparse.Namespace) -> int:
     """Revoke a key by id or prefix (with or without ``tgng_``)."""
-    from sqlalchemy.exc import SQLAlchemyError
-
     from service.storage import keys
 
-    settings, factory = _keys_session(args)
-    ref = args.key.removeprefix("tgng_")
-    try:
-        with factory() as session:
-            row = keys.revoke_key(session, ref)
-            session.commit()
-            found = None if row is None else (row.id, row.prefix)
-    except SQLAlchemyError as exc:
-        raise _database_error(settings, exc) from exc
-    finally:
-        factory.kw["bind"].dispose()
+    def revoke(session: Any) -> tuple[int, str] | None:
+        row = keys.revoke_key(session, args.key.removeprefix("tgng_"))
+        session.commit()
+        return None if row is None else (row.id, row.prefix)
+
+    found = _in_session(_keys_settings(args), revoke)
     if found is None:
         raise CLIError(f"no key with id or prefix {args.key!r} (see `tgng keys list`)")
     print(f"revoked key {found[0]} (tgng_{found[1]})")

@@ -279,6 +279,8 @@ def test_keys_name_an_unusable_database(
     url = f"sqlite:///{tmp_path}/no/such/folder/x.sqlite"
     status, _, err = _cli(["keys", "list", "--database-url", url], capsys)
     assert status == 1 and len(err.splitlines()) == 1 and "cannot open the database" in err
+    with pytest.raises(Exception, match="unable to open database file"):  # --debug: raised
+        main(["keys", "list", "--debug", "--database-url", url])
 
 
 def test_serve_refuses_a_public_address_without_a_key(
