@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
+from importlib.metadata import entry_points
 from typing import Any, NoReturn
 
 from tgng.controller import MODES
@@ -28,6 +29,10 @@ from tgng.exceptions import TGNGError
 from tgng.learner import ASSOCIATIONS, TGNG
 from tgng.planner import GAMMA, Constraints, parse_direction
 from tgng.world import LAYOUTS, SENSORS, STEP_LENGTH, Maze
+
+#: The service's subcommands, registered through the ``tgng.commands`` entry points of
+#: pyproject.toml (``service.cli``), in the order ``tgng --help`` lists them.
+SERVICE_COMMANDS = ("serve", "explore", "keys")
 
 #: The paper's thresholds per sensor kind (sections III-B and III-C).
 DEFAULT_THETA = {"xy": 0.4, "distance": 5.0}
@@ -373,12 +378,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``tgng`` command.
 
-    Every subcommand is registered, ``serve`` and ``explore`` included: their
-    module imports nothing optional, and they check for the service extra when
-    they run (see :mod:`service.cli`).
+    The service's subcommands (``serve``, ``explore``, ``keys``) come from the
+    ``tgng.commands`` entry points the package declares, so the library never
+    imports the service: each entry point's module imports nothing optional, and
+    its commands check for the service extra when they run (see
+    :mod:`service.cli`).
     """
-    # Imported here, not at the top: both modules import this one.
-    from service.cli import add_explore_parser, add_keys_parser, add_serve_parser
+    # Imported here, not at the top: it imports this module.
     from tgng.experiments import add_parser as add_experiment_parser
 
     debug = "show the traceback of an error rather than its one-line message"
@@ -400,9 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_learning_arguments(ev)
     ev.set_defaults(func=cmd_evaluate)
     add_experiment_parser(sub)
-    add_serve_parser(sub)
-    add_explore_parser(sub)
-    add_keys_parser(sub)
+    for name in SERVICE_COMMANDS:  # in this order, whatever order the metadata lists them in
+        for ep in entry_points(group="tgng.commands", name=name):
+            ep.load()(sub)
     for command in sub.choices.values():  # --debug after the command name too
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help=debug)
