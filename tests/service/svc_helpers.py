@@ -1,9 +1,14 @@
 """Helpers for the service tests: small synthetic streams, map creation, problem checks."""
 
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import httpx
 import numpy as np
+from fastapi.testclient import TestClient
+
+from service.config import Settings
+from service.main import create_app
 
 
 def walk(n: int, *, seed: int = 0, start: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
@@ -79,3 +84,19 @@ def ndjson(observations: list[dict]) -> bytes:
     import json
 
     return b"".join(json.dumps(o).encode() + b"\n" for o in observations)
+
+
+def app_clients(settings: Settings) -> Iterator[Callable[..., TestClient]]:
+    """A maker of started apps (each a 'worker' with its own caches) on ``settings``, with
+    overrides per app; every app it started is shut down afterwards (use with ``yield from``)."""
+    clients: list[TestClient] = []
+
+    def make(**overrides: Any) -> TestClient:
+        client = TestClient(create_app(settings.model_copy(update=overrides)))
+        client.__enter__()
+        clients.append(client)
+        return client
+
+    yield make
+    for client in clients:
+        client.__exit__(None, None, None)

@@ -10,12 +10,11 @@ import anyio
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
-from svc_helpers import as_observations, assert_problem, walk
+from svc_helpers import app_clients, as_observations, assert_problem, walk
 
 from service.api.security import LoadShed, is_local
 from service.config import Settings
 from service.domain.auth import SCOPES, grants, required_scope
-from service.main import create_app
 from service.storage import db, keys
 from tgng.cli import main
 
@@ -29,17 +28,7 @@ def auth_settings(empty_database_url: str) -> Settings:
 @pytest.fixture
 def start(auth_settings: Settings) -> Iterator[Callable[..., TestClient]]:
     """Start an app ('a worker') on the test's own database."""
-    clients: list[TestClient] = []
-
-    def make(**overrides: Any) -> TestClient:
-        client = TestClient(create_app(auth_settings.model_copy(update=overrides)))
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield make
-    for client in clients:
-        client.__exit__(None, None, None)
+    yield from app_clients(auth_settings)
 
 
 def make_key(settings: Settings, scope: str, name: str = "test") -> tuple[int, str]:
