@@ -206,8 +206,11 @@ class TGNGState:
                 raise InvalidState("edges refer to missing nodes")
             if (self.edges[:, 0] == self.edges[:, 1]).any():
                 raise InvalidState("an edge loops on one node")
-            pairs = np.sort(self.edges, axis=1)
-            if len(np.unique(pairs, axis=0)) != E:
+            # One int64 key per unordered pair (node ids < 2**31): sorting 1-D keys is several
+            # times faster than np.unique over rows.
+            lo, hi = self.edges.min(axis=1), self.edges.max(axis=1)
+            keys = np.sort(lo * np.int64(N) + hi)
+            if (keys[1:] == keys[:-1]).any():
                 raise InvalidState("two edges join the same pair of nodes")
             if self.edge_ids[0] < 0 or (E > 1 and (np.diff(self.edge_ids) <= 0).any()):
                 raise InvalidState("edge_ids must be >= 0 and strictly increasing")
