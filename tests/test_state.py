@@ -31,6 +31,14 @@ def test_arrays_are_read_only_copies(state):
     assert not state.nodes.flags.writeable and not state.motors.flags.writeable
     with pytest.raises(ValueError, match="read-only"):
         state.age[0] = 1.0
+    nodes = np.zeros((0, 2))
+    mine = TGNGState.empty(2, 2, TGNG().get_params())
+    copied = replace(mine, nodes=nodes)
+    adopted = TGNGState.adopt(**{f: getattr(copied, f) for f in ("params", "sensor_dim",
+                                 "motor_dim", "edge_ids", "edges", "experience", "motors",
+                                 "age")}, nodes=nodes)
+    assert copied.nodes is not nodes and adopted.nodes is nodes  # adopt takes them as they are
+    assert adopted.differences(copied) == [] and not nodes.flags.writeable
 
 
 def _swap(a: np.ndarray, k: int, value) -> np.ndarray:

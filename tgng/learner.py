@@ -565,21 +565,22 @@ class TGNG:
             Before anything is learned or restored.
         """
         self._check_fitted()
-        n = int(self._counts[0])
-        return TGNGState(
+        n, used = int(self._counts[0]), int(self._counts[1])
+        alive = self._ends[:used, 0] >= 0  # boolean indexing copies: the state adopts them
+        return TGNGState.adopt(
             params=self.get_params(),
             sensor_dim=int(self._W.shape[1]),
             motor_dim=int(self._mv.shape[2]),
-            nodes=self.nodes_,
-            edge_ids=self.edge_ids_,
-            edges=self.edges_,
-            experience=self.experience_,
-            motors=self.motors_,
-            age=self.age_,
+            nodes=self._W[:n].copy(),
+            edge_ids=self._eid[:used][alive],
+            edges=self._ends[:used][alive],
+            experience=self._exp[:used][alive],
+            motors=self._mv[:used][alive],
+            age=self._age[:used][alive],
             next_edge_id=int(self._counts[2]),
             error=float(self._scalars[0]),
             previous_winner=int(self._prev[0]),
-            previous_input=self._prev_x if n else None,
+            previous_input=self._prev_x.copy() if n else None,
             n_steps=int(self._prev[1]),
             input_change=float(self._scalars[1]),
             n_changes=float(self._scalars[2]),

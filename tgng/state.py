@@ -102,10 +102,24 @@ class TGNGState:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "params", dict(self.params))
+        # Copies, unless the arrays were made for this state alone (:meth:`adopt`).
+        own = np.asarray if getattr(self, "_adopting", False) else np.array
         for name in (*self.NODE_FIELDS, *self.EDGE_FIELDS):
-            set_(self, name, _frozen(np.array(getattr(self, name), copy=True)))
+            set_(self, name, _frozen(own(getattr(self, name))))
         if self.previous_input is not None:
-            set_(self, "previous_input", _frozen(np.array(self.previous_input, copy=True)))
+            set_(self, "previous_input", _frozen(own(self.previous_input)))
+
+    @classmethod
+    def adopt(cls, **fields: Any) -> TGNGState:
+        """A state that takes its arrays as they are, without copying them: for a caller that
+        made them for this state and keeps no reference (the learner's ``get_state``)."""
+        state = cls.__new__(cls)
+        object.__setattr__(state, "_adopting", True)
+        try:
+            cls.__init__(state, **fields)
+        finally:
+            object.__delattr__(state, "_adopting")
+        return state
 
     # ------------------------------------------------------------ construction
     @classmethod
