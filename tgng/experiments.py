@@ -112,6 +112,20 @@ def _theta_sweep() -> tuple[Setting, ...]:
     return tuple(xy + dist)
 
 
+def _paper(metric: str, group: str, values: dict[float, float]) -> list[dict[str, Any]]:
+    """The paper's numbers for one line of a sweep, drawn as crosses over ours."""
+    return [{"metric": metric, "group": group, "x": x, "value": v} for x, v in values.items()]
+
+
+#: Table I as we read it (the x,y node row shifted by one column; docs/reproduction.md).
+PAPER_TABLE1 = (
+    _paper("nodes", "x,y sensors", {0.25: 1675, 0.4: 848, 0.55: 545, 0.7: 409})
+    + _paper("edges", "x,y sensors", {0.25: 4719, 0.4: 2257, 0.55: 1397, 0.7: 1024, 0.85: 783})
+    + _paper("nodes", "distance sensors", {3.0: 5431, 5.0: 2511, 6.0: 1968, 9.0: 1137})
+    + _paper("edges", "distance sensors", {3.0: 18293, 5.0: 7844, 6.0: 6037, 9.0: 3407})
+)
+
+
 def _build() -> dict[str, Experiment]:
     mazes = ("empty", "maze", "teleport")
     fig3 = Experiment("fig3", "Fig. 3: learning curves, x,y sensors", tuple(
@@ -130,7 +144,7 @@ def _build() -> dict[str, Experiment]:
                       xlabel="θ_ε", panels_by_group=True)
     table1 = Experiment("table1", "Table I: nodes and edges after 1M steps (teleporter maze)",
                         _theta_sweep(), kind="sweep", metrics=("nodes", "edges"),
-                        xlabel="θ_ε", panels_by_group=True)
+                        xlabel="θ_ε", panels_by_group=True, extra={"paper": PAPER_TABLE1})
     fig6 = Experiment("fig6", "Fig. 6: x,y against distance sensors", tuple(
         Setting(f"{m} {s}", {"maze": m, "sensor": s}, f"{m}, {s}", steps=CURVE)
         for m in ("maze", "teleport") for s in ("xy", "distance")))
@@ -141,17 +155,22 @@ def _build() -> dict[str, Experiment]:
                               "1M steps)", tuple(
         Setting(f"+x penalty {p:g}", {"penalty": [("+x", p)] if p else []}, "x,y", p)
         for p in PENALTIES), kind="sweep", metrics=("path_ratio", "plus_x_share"),
-                      xlabel="+x penalty")
+                      xlabel="+x penalty", extra={"paper": _paper("plus_x_share", "x,y",
+                                                                  {0.0: 0.35, 0.5: 0.14})})
     fig9 = Experiment("fig9", "Fig. 9: Gaussian sensor noise, x,y sensors, θ_ε = .4 (teleporter "
                               "maze, 1M steps)", tuple(
         Setting(f"x,y σ={s:g}", {"noise": s}, "x,y θ=0.4", s) for s in XY_NOISE),
-                      kind="sweep", metrics=("success", "nodes", "edges"), xlabel="noise σ")
+                      kind="sweep", metrics=("success", "nodes", "edges"), xlabel="noise σ",
+                      extra={"paper": _paper("nodes", "x,y θ=0.4", {0.5: 953})
+                             + _paper("edges", "x,y θ=0.4", {0.5: 3846})})
     fig10 = Experiment("fig10", "Fig. 10: Gaussian sensor noise, distance sensors, θ_ε = 5 "
                                 "(teleporter maze, 300k steps)", tuple(
         Setting(f"distance σ={s:g}", {"sensor": "distance", "noise": s}, "distance θ=5", s,
                 (NOISE_DISTANCE_STEPS,))
         for s in DISTANCE_NOISE), kind="sweep", metrics=("success", "nodes", "edges"),
-                       xlabel="noise σ")
+                       xlabel="noise σ",
+                       extra={"paper": _paper("nodes", "distance θ=5", {1.0: 2617, 3.0: 3604})
+                              + _paper("edges", "distance θ=5", {1.0: 8256, 3.0: 13193})})
     auto = Experiment(
         "auto", "Beyond the paper: theta='auto' against the hand-set θ_ε (teleporter maze, 1M)",
         _theta_sweep() + (
@@ -325,14 +344,17 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
                   f"{s['plus_x_share']['sd']:.3f}")
     written = [base + ".csv", base + ".json"]
     if plot:
-        plot_experiment(exp, summaries, base + ".png")
+        plot_experiment(exp, summaries, base + ".png", seeds=seeds)
         written.append(base + ".png")
     print(f"{name}: {seconds:.1f} s; wrote {', '.join(written)}")
     return payload
 
 
-def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str) -> None:
-    """Draw the mean ± SD of ``exp.metrics`` into ``path`` (a small PNG).
+def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str,
+                    seeds: int | None = None) -> None:
+    """Draw the mean ± SD (over ``seeds`` seeds) of ``exp.metrics`` into ``path`` (a PNG at
+    150 dpi), with the paper's own numbers as crosses where its text gives them
+    (``exp.extra["paper"]``).
 
     Raises
     ------
@@ -374,6 +396,11 @@ def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str)
             means = [s[metric]["mean"] for s in mine]
             sds = [s[metric]["sd"] for s in mine]
             ax.errorbar(xs, means, yerr=sds, marker="o", ms=3, capsize=2, label=g or None)
+            paper = [p for p in exp.extra.get("paper", ())
+                     if p["metric"] == metric and p["group"] == g]
+            if paper:  # the paper's own numbers, where its text gives them
+                ax.plot([p["x"] for p in paper], [p["value"] for p in paper], "x", color="C3",
+                        ms=7, mew=1.5, label=f"paper ({g})" if only is None else "paper")
         if exp.kind == "curve":
             ax.set_xscale("log")
         if metric == "success":
@@ -386,9 +413,10 @@ def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str)
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(panels):]:
         ax.set_visible(False)
-    fig.suptitle(textwrap.fill(exp.title, 55 * cols), fontsize=8)
+    spread = "mean ± SD" + (f" over {seeds} seeds" if seeds else " over seeds")
+    fig.suptitle(textwrap.fill(f"{exp.title}; {spread}", 55 * cols), fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=150)
     plt.close(fig)
 
 
