@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import inspect
 import math
-from numbers import Real
 from typing import Any
 
 import numpy as np
@@ -14,7 +13,7 @@ from tgng import _grid
 from tgng import _tgng_kernel as _k
 from tgng.exceptions import InvalidInput, InvalidParameter, InvalidState, NotFittedError
 from tgng.graph import SensorimotorGraph
-from tgng.state import MAX_COUNT, MAX_VALUE, StateChanges, TGNGState
+from tgng.state import MAX_COUNT, MAX_VALUE, StateChanges, TGNGState, is_real
 
 __all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 
@@ -22,16 +21,6 @@ __all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 ASSOCIATIONS = ("winner", "trajectory")
 #: What an edge's age counts: steps its node wins, or changes of winner.
 AGEING = ("steps", "transitions")
-
-
-def _is_real(v: object) -> bool:
-    """A real number (``numbers.Real``: int, float, numpy scalars, Fraction) but not a bool.
-
-    A function rather than an inline ``isinstance``: for mypy a ``float`` attribute is never
-    a ``Real`` (typeshed does not register float), which would make the checks after it
-    look unreachable, and ``0 < v`` does not type-check for a ``Real``.
-    """
-    return isinstance(v, Real) and not isinstance(v, bool)
 
 
 class TGNG:
@@ -223,11 +212,11 @@ class TGNG:
         if isinstance(self.theta, str):
             if self.theta != "auto":
                 raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
-        elif not (_is_real(self.theta) and math.isfinite(self.theta) and self.theta > 0):
+        elif not (is_real(self.theta) and math.isfinite(self.theta) and self.theta > 0):
             raise bad(f"theta must be a number > 0 or 'auto', got {self.theta!r}")
         for name in ("delta", "beta_m"):
             v = getattr(self, name)
-            if not (_is_real(v) and 0 < v <= 1):
+            if not (is_real(v) and 0 < v <= 1):
                 raise bad(f"{name} must be in (0, 1], got {v!r}")
         if self.association not in ASSOCIATIONS:
             raise bad(f"association must be one of {ASSOCIATIONS}, got {self.association!r}")
@@ -235,14 +224,14 @@ class TGNG:
         valid_age = isinstance(age, int) and not isinstance(age, bool) and age >= 1
         if age is not None and not valid_age:
             raise bad(f"max_age must be an integer >= 1 or None, got {self.max_age!r}")
-        if not (_is_real(self.auto_factor) and math.isfinite(self.auto_factor)
+        if not (is_real(self.auto_factor) and math.isfinite(self.auto_factor)
                 and self.auto_factor > 0):
             raise bad(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
         if self.ageing not in AGEING:
             raise bad(f"ageing must be one of {AGEING}, got {self.ageing!r}")
         for name in ("min_share", "adapt"):
             v = getattr(self, name)
-            if not (_is_real(v) and 0 <= v <= 1):
+            if not (is_real(v) and 0 <= v <= 1):
                 raise bad(f"{name} must be in [0, 1], got {v!r}")
 
     # --------------------------------------------------------------- learning
@@ -455,11 +444,17 @@ class TGNG:
         self._adj_edge[linked] = new_id[self._adj_edge[linked]]
         self._counts[1] = kept
 
+    def _alive(self) -> np.ndarray:
+        """Which of the edge slots in use hold an edge not removed (removal marks ends -1)."""
+        self._check_fitted()
+        alive: np.ndarray = self._ends[: self._counts[1], 0] >= 0
+        return alive
+
     def _live(self, a: np.ndarray) -> np.ndarray:
         """The rows of an edge array that belong to edges not removed, in creation order."""
-        self._check_fitted()
-        used = self._counts[1]
-        return a[:used][self._ends[:used, 0] >= 0]
+        alive = self._alive()
+        rows: np.ndarray = a[: len(alive)][alive]
+        return rows
 
     def take_changes(self) -> StateChanges:
         """What changed since the learner was restored (or created) or last asked, and forget it.
@@ -472,10 +467,9 @@ class TGNG:
         NotFittedError
             Before anything is learned or restored.
         """
-        self._check_fitted()
-        n, used = int(self._counts[0]), int(self._counts[1])
+        alive = self._alive()
+        n, used = int(self._counts[0]), len(alive)
         nodes = np.flatnonzero(self._node_dirty[:n] & _k.CHANGED).astype(np.int64)
-        alive = self._ends[:used, 0] >= 0
         # An edge changed if it was flagged itself, or if one of its nodes won a step (which
         # aged all its edges).
         aged = (self._node_dirty & _k.AGED) > 0
@@ -564,9 +558,8 @@ class TGNG:
         NotFittedError
             Before anything is learned or restored.
         """
-        self._check_fitted()
-        n, used = int(self._counts[0]), int(self._counts[1])
-        alive = self._ends[:used, 0] >= 0  # boolean indexing copies: the state adopts them
+        alive = self._alive()  # boolean indexing copies: the state adopts the arrays
+        n, used = int(self._counts[0]), len(alive)
         return TGNGState.adopt(
             params=self.get_params(),
             sensor_dim=int(self._W.shape[1]),

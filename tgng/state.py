@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from itertools import chain
+from numbers import Real
 from typing import Any, ClassVar
 
 import numpy as np
@@ -238,7 +239,7 @@ class TGNGState:
             raise InvalidState("previous_winner must be -1 or a node")
         for name in ("error", "input_change", "n_changes"):
             v = getattr(self, name)
-            if not (_is_number(v) and math.isfinite(v) and v >= 0):
+            if not (is_real(v) and math.isfinite(v) and v >= 0):
                 raise InvalidState(f"{name} must be a finite number >= 0, got {v!r}")
         prev = self.previous_input
         if N == 0:
@@ -376,8 +377,14 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+def is_real(v: object) -> bool:
+    """A real number (``numbers.Real``: int, float, numpy scalars, Fraction) but not a bool.
+
+    A function rather than an inline ``isinstance``: for mypy a ``float`` attribute is never
+    a ``Real`` (typeshed does not register float), which would make the checks after it
+    look unreachable, and ``0 < v`` does not type-check for a ``Real``.
+    """
+    return isinstance(v, Real) and not isinstance(v, bool)
 
 
 class _Getter:
