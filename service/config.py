@@ -27,6 +27,12 @@ class Settings(BaseSettings):
         ge=1024,
         description="Largest request body accepted, in bytes (413 past it).",
     )
+    max_inflated_body_bytes: int = Field(
+        256 * 1024 * 1024,
+        ge=1024,
+        description="Largest request body accepted once a Content-Encoding: gzip body is "
+        "inflated, in bytes (413 past it, refused while inflating).",
+    )
     max_nodes_import: int = Field(
         1_000_000, ge=1, description="Most nodes accepted in an imported snapshot (413 past it)."
     )
@@ -49,7 +55,22 @@ class Settings(BaseSettings):
         60.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )
     pool_size: int = Field(
-        20, ge=1, description="Pooled connections kept per worker (and as many again on bursts)."
+        20,
+        ge=1,
+        description="Connections kept open in each of a worker's two pools (sessions, and "
+        "one-statement reads).",
+    )
+    pool_max_overflow: int | None = Field(
+        None,
+        ge=0,
+        description="Connections each pool may open beyond pool_size on a burst (closed "
+        "when returned); unset: as many as pool_size.",
+    )
+    pool_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="How long a request waits for a pooled connection when all are in use "
+        "(503 database_busy past it).",
     )
     auth_cache_ttl_s: float = Field(
         5.0,

@@ -6,9 +6,11 @@ from typing import Any, NamedTuple
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.exceptions import (
+    BodyInflatesTooLarge,
     BodyTooLarge,
     DatabaseBusy,
     DatabaseUnavailable,
@@ -16,6 +18,7 @@ from service.exceptions import (
     DimensionMismatch,
     Forbidden,
     InvalidConstraints,
+    InvalidContentEncoding,
     InvalidContentLength,
     InvalidObservation,
     InvalidParams,
@@ -32,6 +35,7 @@ from service.exceptions import (
     TooManyObservations,
     Unauthorized,
     UnknownNode,
+    UnsupportedContentEncoding,
     UnsupportedMediaType,
 )
 from tgng.exceptions import NoPath
@@ -71,6 +75,7 @@ class Problem(NamedTuple):
 PROBLEMS: dict[type[Exception], Problem] = {
     MalformedJson: Problem(400, "malformed_json", "Malformed json", ("line", "index")),
     InvalidContentLength: Problem(400, "bad_request", "Bad request"),
+    InvalidContentEncoding: Problem(400, "invalid_content_encoding", "Invalid content encoding"),
     Unauthorized: Problem(
         401, "unauthorized", "Unauthorized", (), (("WWW-Authenticate", "www_authenticate"),)
     ),
@@ -79,6 +84,7 @@ PROBLEMS: dict[type[Exception], Problem] = {
     StepsMismatch: Problem(409, "steps_mismatch", "Steps mismatch", ("current_steps", "version")),
     MapEmpty: Problem(409, "map_empty", "Map empty", ("version",)),
     BodyTooLarge: Problem(413, "body_too_large", "Body too large", ("limit",)),
+    BodyInflatesTooLarge: Problem(413, "body_too_large", "Body too large", ("limit",)),
     TooManyObservations: Problem(
         413, "too_many_observations", "Too many observations", ("limit",)
     ),
@@ -87,6 +93,13 @@ PROBLEMS: dict[type[Exception], Problem] = {
         422, "degree_too_large", "Degree too large", ("node", "degree", "limit")
     ),
     UnsupportedMediaType: Problem(415, "unsupported_media_type", "Unsupported media type"),
+    UnsupportedContentEncoding: Problem(
+        415,
+        "unsupported_content_encoding",
+        "Unsupported content encoding",
+        (),
+        (("Accept-Encoding", "accept_encoding"),),
+    ),
     InvalidRequest: Problem(422, "invalid_request", "Invalid request"),
     InvalidObservation: Problem(
         422, "invalid_observation", "Invalid observation", ("line", "index")
@@ -196,8 +209,17 @@ async def _validation_handler(_request: Request, exc: Exception) -> JSONResponse
 
 async def _http_handler(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
+    # Raised from a listed exception (as the body middleware does, because FastAPI passes an
+    # HTTPException from a body's receive on and turns any other into a 400): answer that one.
+    if isinstance(exc.__cause__, Exception) and problem_of(exc.__cause__) is not None:
+        return render(exc.__cause__)
     code = _CODES_BY_STATUS.get(exc.status_code, "http_error")
     return problem_response(exc.status_code, code, str(exc.detail))
+
+
+async def _pool_timeout_handler(_request: Request, exc: Exception) -> JSONResponse:
+    """Every pooled connection stayed in use for TGNG_POOL_TIMEOUT_S: busy, not broken."""
+    return render(DatabaseBusy("no database connection of this worker's pool came free in time"))
 
 
 async def _unexpected_handler(_request: Request, exc: Exception) -> JSONResponse:
@@ -213,4 +235,5 @@ def install_error_handlers(app: FastAPI) -> None:
         app.add_exception_handler(cls, _problem_handler)
     app.add_exception_handler(RequestValidationError, _validation_handler)
     app.add_exception_handler(StarletteHTTPException, _http_handler)
+    app.add_exception_handler(PoolTimeout, _pool_timeout_handler)
     app.add_exception_handler(Exception, _unexpected_handler)

@@ -161,6 +161,28 @@ class BodyTooLarge(ServiceError):
         self.limit = limit
 
 
+class BodyInflatesTooLarge(ServiceError):
+    """A Content-Encoding: gzip body that inflates past ``limit`` bytes (refused while
+    inflating, so no more than the limit is ever held)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"the body inflates past {limit} bytes, the most accepted once inflated")
+        self.limit = limit
+
+
+class InvalidContentEncoding(ServiceError):
+    """A body that is not the content coding it declares (a corrupt or truncated gzip stream)."""
+
+
+class UnsupportedContentEncoding(ServiceError):
+    """A body in a content coding the service does not decode; ``accept_encoding`` lists the
+    ones it does."""
+
+    def __init__(self, detail: str, accept_encoding: str = "gzip") -> None:
+        super().__init__(detail)
+        self.accept_encoding = accept_encoding
+
+
 class InvalidContentLength(ServiceError):
     """A Content-Length header that is not a non-negative integer."""
 

@@ -13,7 +13,7 @@ from fastapi.routing import APIRoute
 import service
 from service.api.docs import install_docs
 from service.api.middleware import BodySizeLimit
-from service.api.routes import health, maps, navigation, observations, snapshots
+from service.api.routes import health, maps, navigation, observations, snapshots, web
 from service.api.security import Authenticate, LoadShed
 from service.config import Settings, get_settings
 from service.domain.auth import Authenticator, RateLimiter, required_scope
@@ -126,7 +126,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_error_handlers(app)
     app.add_middleware(
-        BodySizeLimit, max_bytes=settings.max_body_bytes, timeout_s=settings.body_timeout_s
+        BodySizeLimit,
+        max_bytes=settings.max_body_bytes,
+        timeout_s=settings.body_timeout_s,
+        max_inflated_bytes=settings.max_inflated_body_bytes,
     )
     # Outermost last: CORS (so that preflights need no key), load shedding, then API keys.
     app.add_middleware(Authenticate, insecure=settings.insecure)
@@ -144,7 +147,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     # The read path first: FastAPI matches an included router's routes one by one, so the
     # routes an agent calls at every step are tried before all others.
-    for module in (navigation, health, maps, snapshots, observations):
+    for module in (navigation, health, maps, snapshots, observations, web):
         app.include_router(module.router)
     install_docs(app)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]

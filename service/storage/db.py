@@ -31,17 +31,24 @@ class SchemaOutdatedError(RuntimeError):
 def make_engine(settings: Settings, *, pool_size: int | None = None) -> Engine:
     """An engine for the configured URL; SQLite gets WAL, foreign keys, BEGIN IMMEDIATE writers."""
     url = make_url(settings.database_url)
-    pool_size = pool_size or settings.pool_size
+    pool = pool_options(settings, pool_size)
     if url.get_backend_name() == "sqlite":
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": settings.sqlite_busy_timeout_s},
-            pool_size=pool_size,
-            max_overflow=pool_size,
+            **pool,
         )
         _configure_sqlite(engine, settings.sqlite_busy_timeout_s)
         return engine
-    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, **pool)
+
+
+def pool_options(settings: Settings, pool_size: int | None = None) -> dict[str, Any]:
+    """The QueuePool arguments of one engine: ``TGNG_POOL_SIZE`` (or ``pool_size``) kept open,
+    ``TGNG_POOL_MAX_OVERFLOW`` more on a burst (default: as many), ``TGNG_POOL_TIMEOUT_S``."""
+    size = pool_size or settings.pool_size
+    overflow = size if settings.pool_max_overflow is None else settings.pool_max_overflow
+    return {"pool_size": size, "max_overflow": overflow, "pool_timeout": settings.pool_timeout_s}
 
 
 def make_reader(engine: Engine, settings: Settings) -> Engine:
@@ -51,12 +58,7 @@ def make_reader(engine: Engine, settings: Settings) -> Engine:
     run on the event loop, one at a time, so two connections are plenty."""
     if engine.dialect.name == "sqlite":
         return make_engine(settings, pool_size=2)
-    return create_engine(
-        engine.url,
-        isolation_level="AUTOCOMMIT",
-        pool_size=settings.pool_size,
-        max_overflow=settings.pool_size,
-    )
+    return create_engine(engine.url, isolation_level="AUTOCOMMIT", **pool_options(settings))
 
 
 def _use_wal(cursor: Any, timeout_s: float) -> None:
