@@ -19,9 +19,10 @@ from service.storage.keys import KeyInfo
 SCOPES = ("read", "write", "admin")
 _RANK = {name: rank for rank, name in enumerate(SCOPES)}
 
-#: Paths anyone may call: liveness, the spec and the docs pages (and their assets).
-PUBLIC_PATHS = frozenset({"/health", "/openapi.json", "/docs", "/redoc"})
-PUBLIC_PREFIXES = ("/docs/",)
+#: Paths anyone may call: liveness, the spec, the docs pages and the web page at / (and their
+#: assets). The pages hold no data: what they show, they ask the API for with the user's key.
+PUBLIC_PATHS = frozenset({"/health", "/openapi.json", "/docs", "/redoc", "/"})
+PUBLIC_PREFIXES = ("/docs/", "/web/")
 _READ_POSTS = ("/locate", "/plan", "/act")
 
 

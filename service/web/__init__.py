@@ -1,0 +1,1 @@
+"""The web page served at / (plain HTML, JavaScript and CSS: no build step)."""
