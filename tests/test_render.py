@@ -1,0 +1,229 @@
+"""tgng.render: the SVG holds one element per node and edge where they are, one-way edges
+carry an arrow, a plan's polylines go through its nodes, a layout's walls are drawn, and no
+picture is ever empty."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from tgng.learner import TGNG
+from tgng.planner import plan
+from tgng.render import (
+    draw,
+    embed,
+    positions_from_stream,
+    render_png,
+    render_svg,
+    state_from_json,
+)
+from tgng.state import TGNGState
+from tgng.world import Maze, explore
+
+NS = {"svg": "http://www.w3.org/2000/svg"}
+
+# Six columns, five rows; one teleporter pair A in the side walls (row 2).
+LAYOUT = """\
+######
+#....#
+A....A
+#....#
+######
+"""
+
+
+def small_state(sensor_dim: int = 2) -> TGNGState:
+    """Four nodes in a row and up: 0-1 and 1-2 both ways, 2 -> 3 one way only."""
+    nodes = np.array([[1.5, 2.5], [2.5, 2.5], [3.5, 2.5], [3.5, 3.5]])
+    if sensor_dim != 2:
+        nodes = np.column_stack([nodes, np.zeros((4, sensor_dim - 2))])
+    return TGNGState(
+        params={}, sensor_dim=sensor_dim, motor_dim=2, nodes=nodes,
+        edge_ids=np.arange(3), edges=np.array([[0, 1], [1, 2], [2, 3]]),
+        experience=np.array([[1.0, 1.0], [2.0, 2.0], [0.5, 0.0]]),
+        motors=np.array([[[1, 0], [-1, 0]], [[1, 0], [-1, 0]], [[0, 1], [0, -1]]], dtype=float),
+        age=np.zeros(3), next_edge_id=3, previous_winner=3, previous_input=nodes[3], n_steps=9)
+
+
+def parse(svg: str) -> ET.Element:
+    return ET.fromstring(svg)
+
+
+def group(root: ET.Element, gid: str) -> ET.Element:
+    found = root.find(f".//svg:g[@id='{gid}']", NS)
+    assert found is not None, f"no <g id={gid!r}>"
+    return found
+
+
+def node_centres(root: ET.Element) -> dict[int, tuple[float, float]]:
+    return {int(c.get("data-node")): (float(c.get("cx")), float(c.get("cy")))
+            for c in group(root, "nodes").findall("svg:circle", NS)}
+
+
+def test_one_circle_per_node_and_one_line_per_pair_at_the_prototypes():
+    root = parse(render_svg(small_state()))
+    circles = group(root, "nodes").findall("svg:circle", NS)
+    lines = group(root, "edges").findall("svg:line", NS)
+    assert len(circles) == 4
+    assert sorted(line.get("data-edge") for line in lines) == ["0-1", "1-2", "2-3"]
+    centres = node_centres(root)
+    # Same y for the three nodes of the row (y up in the map is y down in the picture), and
+    # equal steps in x between them.
+    assert centres[0][1] == centres[1][1] == centres[2][1] > centres[3][1]
+    assert centres[1][0] - centres[0][0] == pytest.approx(centres[2][0] - centres[1][0], abs=0.2)
+    # Lines start at their first node's centre.
+    for line in lines:
+        u = int(line.get("data-edge").split("-")[0])
+        assert (float(line.get("x1")), float(line.get("y1"))) == centres[u]
+
+
+def test_only_the_one_way_edge_has_an_arrow_pointing_the_way_it_was_experienced():
+    root = parse(render_svg(small_state()))
+    lines = {line.get("data-edge"): line for line in group(root, "edges").findall("svg:line", NS)}
+    assert lines["2-3"].get("marker-end") == "url(#arrow)"
+    assert lines["0-1"].get("marker-end") is None and lines["1-2"].get("marker-end") is None
+    assert root.find(".//svg:defs/svg:marker[@id='arrow']", NS) is not None
+    # The arrow ends just short of node 3 (the node it enters), on the way from node 2.
+    centres = node_centres(root)
+    end = np.array([float(lines["2-3"].get("x2")), float(lines["2-3"].get("y2"))])
+    assert 0 < np.linalg.norm(end - np.array(centres[3])) < 6
+    assert np.linalg.norm(end - np.array(centres[2])) < np.linalg.norm(
+        np.array(centres[3]) - np.array(centres[2]))
+
+
+def test_line_width_grows_with_experience():
+    root = parse(render_svg(small_state()))
+    width = {line.get("data-edge"): float(line.get("stroke-width"))
+             for line in group(root, "edges").findall("svg:line", NS)}
+    assert width["2-3"] < width["0-1"] < width["1-2"]
+
+
+def test_a_plan_is_drawn_through_the_centres_of_its_nodes_in_order():
+    root = parse(render_svg(small_state(), plan=[0, 1, 2, 3]))
+    layer = group(root, "plan")
+    assert layer.get("data-nodes") == "0 1 2 3"
+    centres = node_centres(root)
+    points: list[tuple[float, float]] = []
+    for polyline in layer.findall("svg:polyline", NS):
+        run = [tuple(map(float, p.split(","))) for p in polyline.get("points").split()]
+        if points:  # runs share their end node
+            assert run[0] == points[-1]
+            run = run[1:]
+        points += run
+    assert points == [centres[i] for i in (0, 1, 2, 3)]
+    assert layer.find("svg:circle[@id='start']", NS) is not None
+    assert layer.find("svg:circle[@id='goal']", NS) is not None
+
+
+def test_a_planned_path_through_a_teleporter_dashes_the_jump():
+    traj = explore("teleport", 60_000, sensor="xy", seed=0)
+    model = TGNG(theta=0.4).partial_fit(traj.sensors, traj.motors, traj.resets)
+    graph = model.graph()
+    start, goal = graph.nearest([1.5, 19.5]), graph.nearest([19.5, 1.5])
+    p = plan(graph, start, goal)
+    d = draw(graph, maze="teleport", plan=p)
+    assert any(d.plan_jumps), "the shortest way between these corners is a teleporter"
+    root = parse(render_svg(graph, maze="teleport", plan=p))
+    runs = group(root, "plan").findall("svg:polyline", NS)
+    assert {r.get("class") for r in runs} == {"walk", "jump"}
+    assert all(r.get("stroke-dasharray") for r in runs if r.get("class") == "jump")
+    jumps = [line for line in group(root, "edges").findall("svg:line", NS)
+             if line.get("stroke-dasharray")]
+    assert jumps, "the teleporter edges are drawn dashed"
+
+
+def test_walls_and_teleporters_are_drawn_when_a_layout_is_given():
+    maze = Maze.from_text(LAYOUT, name="tiny")
+    root = parse(render_svg(small_state(), maze=maze))
+    # Wall runs per row: 1, 2 (either side), 0 (teleporters at both ends), 2, 1.
+    assert len(group(root, "walls").findall("svg:rect", NS)) == 6
+    teleporters = group(root, "teleporters")
+    assert len(teleporters.findall("svg:rect", NS)) == 2
+    assert [t.text for t in teleporters.findall("svg:text", NS)] == ["A", "A"]
+    # The top row is one run of six blocks.
+    top = group(root, "walls").findall("svg:rect", NS)[0]
+    assert float(top.get("width")) == pytest.approx(6 * float(top.get("height")), abs=0.5)
+    plain = parse(render_svg(small_state()))
+    assert not group(plain, "walls").findall("svg:rect", NS)
+
+
+def test_a_legend_and_a_scale_bar():
+    root = parse(render_svg(small_state(), maze=Maze.from_text(LAYOUT), plan=[0, 1]))
+    legend = " ".join(t.text or "" for t in group(root, "legend").iter(f"{{{NS['svg']}}}text"))
+    for words in ("node", "edge, one direction", "edge width: experience", "wall block",
+                  "teleporter pair", "plan: 1 hops", "start (node 0)", "goal (node 1)"):
+        assert words in legend
+    scale = group(root, "scale")
+    assert scale.find("svg:path", NS) is not None
+    assert scale.find("svg:text", NS).text == "1 block"
+
+
+def test_an_empty_map_says_so():
+    empty = TGNGState.empty(2, 2, {})
+    root = parse(render_svg(empty))
+    texts = [t.text for t in root.iter(f"{{{NS['svg']}}}text")]
+    assert "empty map: no nodes yet" in texts
+    assert not group(root, "nodes").findall("svg:circle", NS)
+    with_walls = parse(render_svg(empty, maze=Maze.from_text(LAYOUT)))
+    assert group(with_walls, "walls").findall("svg:rect", NS)
+
+
+def test_maps_without_2d_prototypes_are_laid_out_by_spring_or_by_stream_positions():
+    state = small_state(sensor_dim=3)
+    emb = embed(state)
+    assert emb.kind == "spring" and not emb.metric and emb.positions.shape == (4, 2)
+    assert np.array_equal(embed(state).positions, emb.positions), "a fixed seed"
+    root = parse(render_svg(state, maze=Maze.from_text(LAYOUT)))
+    assert len(group(root, "nodes").findall("svg:circle", NS)) == 4
+    assert not group(root, "walls").findall("svg:rect", NS), "walls need maze coordinates"
+    assert group(root, "scale").find("svg:path", NS) is None
+    # With the stream's positions: each node where its nearest reading was read.
+    sensors = state.nodes + 0.01
+    positions = np.array([[1.5, 2.5], [2.5, 2.5], [3.5, 2.5], [3.5, 3.5]])
+    placed = embed(state, positions=positions_from_stream(state.nodes, sensors, positions))
+    assert placed.kind == "stream" and np.array_equal(placed.positions, positions)
+    root = parse(render_svg(state, embedding=placed, maze=Maze.from_text(LAYOUT)))
+    assert group(root, "walls").findall("svg:rect", NS)
+
+
+def test_values_colour_the_nodes_and_reachable_ones_are_highlighted():
+    root = parse(render_svg(small_state(), values=[1.0, 0.5, 0.25, np.nan], value_scale="log",
+                            value_label="goal activation", goal=0))
+    fills = [c.get("fill") for c in group(root, "nodes").findall("svg:circle", NS)]
+    assert len(set(fills[:3])) == 3 and fills[3] == "#dddddd"
+    assert root.find(".//svg:circle[@id='goal']", NS) is not None
+    legend = " ".join(t.text or "" for t in group(root, "legend").iter(f"{{{NS['svg']}}}text"))
+    assert "goal activation (log scale)" in legend and "no value" in legend
+    root = parse(render_svg(small_state(), reachable=[0, 1]))
+    fills = [c.get("fill") for c in group(root, "nodes").findall("svg:circle", NS)]
+    assert fills[0] == fills[1] != fills[2] == fills[3]
+
+
+def test_arguments_that_do_not_fit_the_map_are_value_errors():
+    state = small_state()
+    for kwargs in ({"plan": [0, 9]}, {"reachable": [7]}, {"values": [1.0]}, {"goal": 4},
+                   {"value_scale": "cubic"}):
+        with pytest.raises(ValueError):
+            draw(state, **kwargs)
+    with pytest.raises(FileNotFoundError):
+        draw(state, maze="no-such-layout")
+
+
+def test_png_is_a_picture():
+    png = render_png(small_state(), maze=Maze.from_text(LAYOUT), plan=[0, 1, 2, 3], scale=1)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(png) > 1000
+
+
+def test_state_from_json_reads_a_state_and_a_snapshot():
+    state = small_state()
+    assert state_from_json(state.to_json())[1].same_as(state)
+    learner = state.to_json()
+    outside = {k: learner.pop(k) for k in ("nodes", "params", "sensor_dim", "motor_dim")}
+    snapshot = {"graph": {"name": "four", "learner": learner, "params": outside["params"],
+                          "sensor_dim": 2, "motor_dim": 2},
+                "nodes": [{"id": i, "prototype": p} for i, p in enumerate(outside["nodes"])]}
+    name, read = state_from_json(snapshot)
+    assert name == "four" and read.same_as(state)
