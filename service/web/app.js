@@ -193,6 +193,17 @@ function geometry() {
   return { x0: x0 - pad, y0: y0 - pad, w: x1 - x0 + 2 * pad, h: y1 - y0 + 2 * pad, r: span * 0.007 };
 }
 
+// The directed edges by pair of nodes: {source, target, experience (both ways), both}.
+function pairsOf(edges) {
+  const pairs = new Map();
+  for (const e of edges) {
+    const k = e.source < e.target ? `${e.source}-${e.target}` : `${e.target}-${e.source}`;
+    const p = pairs.get(k);
+    if (p) { p.both = true; p.experience += e.experience; } else pairs.set(k, { ...e, both: false });
+  }
+  return pairs;
+}
+
 function draw() {
   const svg = $("map-svg");
   svg.replaceChildren();
@@ -204,7 +215,9 @@ function draw() {
     return;
   }
   const dims = g.sensorDim === 2 ? "" : ` · ${g.sensorDim}-D readings, drawn by their first two values`;
-  $("map-info").textContent = `version ${g.version} · ${g.nodes.length} nodes · ${g.edges.length} directed edges${dims}`;
+  const pairs = pairsOf(g.edges);
+  const oneWay = [...pairs.values()].filter((p) => !p.both).length;
+  $("map-info").textContent = `version ${g.version} · ${g.nodes.length} nodes · ${pairs.size} edges, ${oneWay} of them one-way${dims}`;
   if (g.nodes.length === 0) {
     svg.removeAttribute("viewBox");
     el("text", { x: 20, y: 40, class: "empty" }, svg).textContent = "no nodes yet: the map grows as observations arrive";
@@ -221,13 +234,8 @@ function draw() {
   el("path", { d: "M0,0 L10,5 L0,10 z", class: "arrow" }, arrow);
 
   // One line per pair of nodes; an arrow at its middle where only one direction was learned.
-  const pairs = new Map();
-  for (const e of g.edges) {
-    const k = e.source < e.target ? `${e.source}-${e.target}` : `${e.target}-${e.source}`;
-    const p = pairs.get(k);
-    if (p) { p.both = true; p.experience += e.experience; } else pairs.set(k, { ...e, both: false });
-  }
-  const maxExp = Math.max(1, ...[...pairs.values()].map((p) => p.experience));
+  let maxExp = 1;
+  for (const p of pairs.values()) maxExp = Math.max(maxExp, p.experience);
   const edges = el("g", { class: "edges" }, svg);
   for (const p of pairs.values()) {
     const [a, b] = [g.nodes[p.source], g.nodes[p.target]];
@@ -267,7 +275,7 @@ function draw() {
 
 function drawReachable(layer, geo) {
   const entries = state.reachable.entries;
-  const maxCost = Math.max(1e-9, ...entries.map((e) => e.cost));
+  const maxCost = entries.reduce((m, e) => Math.max(m, e.cost), 1e-9);
   for (const e of entries) {
     if (e.node >= state.graph.nodes.length) continue;
     const [x, y] = state.graph.nodes[e.node];
@@ -297,10 +305,15 @@ function renderControls() {
   const summary = $("plan-summary");
   const p = state.plan;
   summary.textContent = p
-    ? `cost ${p.cost.toFixed(3)} · length ${p.length.toFixed(2)} · ${p.hops} hops · nodes ${p.nodes.join(" → ")} (version ${p.version})`
+    ? `cost ${p.cost.toFixed(3)} · length ${p.length.toFixed(2)} · ${p.hops} hops · nodes ${shortList(p.nodes)} (version ${p.version})`
     : state.start !== null && state.goal === null ? "click a goal" : "";
   const r = state.reachable;
   $("reachable-summary").textContent = r ? `${r.entries.length} nodes within cost ${r.maxCost}` : "";
+}
+
+function shortList(nodes) {
+  if (nodes.length <= 16) return nodes.join(" → ");
+  return `${nodes.slice(0, 8).join(" → ")} → … → ${nodes.slice(-4).join(" → ")}`;
 }
 
 async function requestPlan() {
