@@ -49,6 +49,8 @@ FULL_INDEX = 4  # the winner-search grid needs building or rebuilding (see tgng.
 #: Bits of node_dirty.
 CHANGED = 1
 AGED = 2
+#: The largest float64.
+FLOAT_MAX = 1.7976931348623157e308
 
 
 @numba.njit(cache=True, inline="always")
@@ -306,7 +308,11 @@ def _associate_trajectory(x, prev_x, s1, s2, motor, beta_m, sigma, W, adj, adj_e
     if not has_s2:
         cand[nc] = s2
         nc += 1
-    inv = 1.0 / (2.0 * sigma * sigma) if sigma > 0.0 else 0.0
+    # 1 / (2 sigma^2), bounded: where 2 sigma^2 underflows to 0 or its inverse overflows
+    # (sigma below about 1e-154), the largest float, so that a node at distance 0 keeps
+    # activity 1 (0 * inf would be NaN) and one farther away gets 0, as in the limit.
+    var2 = 2.0 * sigma * sigma
+    inv = 0.0 if sigma <= 0.0 else (min(1.0 / var2, FLOAT_MAX) if var2 > 0.0 else FLOAT_MAX)
     for k in range(nc):
         d_now = _dist(W, cand[k], x)
         d_before = _dist(W, cand[k], prev_x)
