@@ -197,6 +197,8 @@ def test_auto_theta_follows_the_geometric_mean_input_change():
         ({"beta_m": 2}, "beta_m must be in"),
         ({"association": "all"}, "association must be one of"),
         ({"max_age": 0}, "max_age must be"),
+        ({"stall": -0.1}, "stall must be in"),
+        ({"stall": float("nan")}, "stall must be in"),
     ],
 )
 def test_invalid_parameters_raise(params, message):
@@ -319,3 +321,45 @@ def test_trajectory_association_survives_activity_changes_that_underflow():
     )
     model = TGNG.from_state(state).partial_fit(np.array([[0.9, 0.0]]), np.array([[0.8, 0.0]]))
     assert np.isfinite(model.motors_).all() and model.experience_[0, 0] == pytest.approx(1.0)
+
+
+def test_stall_forgets_the_out_edges_a_failed_move_contradicts():
+    # Nodes 0, 1, 2 along +x, walked 0 -> 1 -> 2 -> 1 -> 0 -> 1 (steps of 1), then at node 1
+    # the motor (+1, 0.1) is executed twice and the input hardly changes: the move failed.
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [1.0, 0.0], [0.0, 0.0], [1.0, 0.0],
+                  [1.0, 0.01], [1.0, 0.01]])
+    M = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0], [1.0, 0.0],
+                  [1.0, 0.1], [1.0, 0.1]])
+    params = {"theta": 0.4, "delta": 1.0, "max_age": None}
+    before = TGNG(**params).partial_fit(X[:6], M[:6])
+    model = TGNG(**params, stall=0.1).partial_fit(X, M)
+    edges = {tuple(e): i for i, e in enumerate(model.edges_.tolist())}
+    e01, e12 = edges[(1, 0)], edges[(2, 1)]  # inserted nodes link [new, nearest]
+    # 1 -> 2 points along +x, within 45 degrees of (1, 0.1): forgotten (exp and motor 0);
+    # 1 -> 0 points the other way and 2 -> 1 is the other direction: kept as they were.
+    assert model.experience_[e12].tolist() == [before.experience_[e12][0], 0.0]
+    assert model.motors_[e12][1].tolist() == [0.0, 0.0]
+    assert model.motors_[e12][0].tolist() == before.motors_[e12][0].tolist()
+    assert model.experience_[e01].tolist() == before.experience_[e01].tolist()
+    # the stalled steps (changes 0.01 and 0) are left out of the mean input change, which
+    # stays the geometric mean of the five moves of 1
+    assert model.get_state().input_change == 1.0
+    # without stall the same stream keeps every edge
+    plain = TGNG(**params).partial_fit(X, M)
+    assert plain.experience_.tolist() == before.experience_.tolist()
+    # the planner no longer goes 1 -> 2
+    g = model.graph()
+    assert (1, 2) not in set(zip(g.sources.tolist(), g.indices.tolist(), strict=True))
+
+
+def test_stall_needs_a_motor_and_a_known_change():
+    # No motor (a robot standing still) is no failed move; nor is the first step, before
+    # any change of input was seen.
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    M = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [-1.0, 0.0]])
+    params = {"theta": 0.4, "delta": 1.0, "max_age": None}
+    assert (TGNG(**params, stall=0.5).partial_fit(X, M).experience_.tolist()
+            == TGNG(**params).partial_fit(X, M).experience_.tolist())
+    first = np.array([[0.0, 0.0], [0.0, 0.0]])
+    model = TGNG(**params, stall=0.5).partial_fit(first, np.array([[0.0, 0.0], [1.0, 0.0]]))
+    assert model.n_nodes_ == 1 and model.get_state().n_changes == 0.0

@@ -170,3 +170,29 @@ def test_layout_text_round_trip():
     again = Maze.from_text(maze.to_text())
     assert np.array_equal(again.grid, maze.grid)
     assert np.array_equal(again.exits, maze.exits, equal_nan=True)
+
+
+def test_changed_maze_closes_blocks_and_removes_teleporter_pairs():
+    maze = Maze.load("teleport")
+    block = tuple(int(v) for v in maze.free_blocks()[0])
+    closed = maze.changed(close=[block])
+    assert closed.grid[block] == WALL and maze.grid[block] == FREE  # the original is kept
+    assert int((closed.grid != maze.grid).sum()) == 1
+    gone = maze.changed(remove_pairs=[0])
+    a, b = maze.pairs[0]
+    assert gone.grid[a] == WALL and gone.grid[b] == WALL
+    assert gone.pairs == maze.pairs[1:] and np.isnan(gone.exits[a]).all()
+    with pytest.raises(ValueError, match="not a free block"):
+        maze.changed(close=[(0, 0)])
+    with pytest.raises(ValueError, match="no teleporter pair"):
+        maze.changed(remove_pairs=[len(maze.pairs)])
+
+
+def test_explore_can_start_where_an_earlier_exploration_ended():
+    first = explore("maze", 50, seed=3)
+    more = explore("maze", 20, seed=4, start=first.positions[-1])
+    assert more.positions[0].tolist() == first.positions[-1].tolist()
+    assert explore("maze", 20, seed=4, start=first.positions[-1]).sensors.tolist() == (
+        more.sensors.tolist())
+    with pytest.raises(ValueError, match="not a position in a free block"):
+        explore("maze", 10, seed=0, start=(0.5, 0.5))  # a border wall

@@ -24,7 +24,7 @@ node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   flags since the esti
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.
 scalars : float64[3]     [epsilon, mean input change, number of changes] (the last two
-                         for theta="auto")
+                         for theta="auto" and stall > 0)
 prev : int64[2]          [previous winner (-1: none), n_steps]
 prev_x : (d,)            the previous input (needed by the trajectory mode)
 """
@@ -152,9 +152,46 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
             k += 1
 
 
+#: cos 45 degrees: a failed motor counts against the out-edges whose motor vector points
+#: within 45 degrees of it.
+BLOCKED_COS = math.sqrt(0.5)
+
+
+@numba.njit(cache=True)
+def _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, u, motor):
+    """A failed move from node ``u``: forget the directions ``u -> v`` it contradicts.
+
+    The motor ``motor`` was executed at ``u`` and the input did not change, so no out-edge
+    of ``u`` whose mean motor vector points the same way (cosine >= BLOCKED_COS) leads
+    anywhere from here now: its experience and motor vector in that direction are reset
+    to 0 (exp_uv <- 0, mv_uv <- 0), so the planner stops using it and the next real
+    traversal starts its average afresh (eq. 2, first case). The other direction and the
+    edge itself are kept (ageing removes an edge neither direction uses).
+    """
+    norm_m = 0.0
+    for k in range(motor.shape[0]):
+        norm_m += motor[k] * motor[k]
+    norm_m = math.sqrt(norm_m)
+    for q in range(degree[u]):
+        e = adj_edge[u, q]
+        side = 0 if ends[e, 0] == u else 1
+        if exp[e, side] <= 0.0:
+            continue
+        dot = 0.0
+        norm_e = 0.0
+        for k in range(motor.shape[0]):
+            dot += mv[e, side, k] * motor[k]
+            norm_e += mv[e, side, k] * mv[e, side, k]
+        if norm_e > 0.0 and dot >= BLOCKED_COS * math.sqrt(norm_e) * norm_m:
+            exp[e, side] = 0.0
+            for k in range(motor.shape[0]):
+                mv[e, side, k] = 0.0
+            edge_dirty[e] = 1
+
+
 @numba.njit(cache=True)
 def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
-          age_transitions, adapt,
+          age_transitions, adapt, stall,
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
           node_dirty, edge_dirty, cand, delta_d,
           index_min, h, gnext, gcell, hkeys, hhead, gint):
@@ -166,7 +203,10 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     are left out). Edges older than ``max_age`` are removed (inf: never); an edge
     ages by one each step its node wins, or with ``age_transitions`` only on the
     steps where the winner changes. ``adapt`` > 0 moves the winner's prototype that
-    fraction of the way to the input (GNG step 6, the winner only).
+    fraction of the way to the input (GNG step 6, the winner only). ``stall`` > 0 marks
+    a step whose input changed by less than ``stall`` times the running geometric mean
+    change, under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
+    steps are left out of the mean.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of
@@ -216,12 +256,19 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         # step, which the rare large jumps (teleports, a distance ray passing a corner)
         # move far less than they move the arithmetic mean.
         th = theta
-        if auto_kappa > 0.0 and not reset:
+        blocked = False
+        if (auto_kappa > 0.0 or stall > 0.0) and not reset:
             step = 0.0
             for k in range(x.shape[0]):
                 u = x[k] - prev_x[k]
                 step += u * u
-            if step > 0.0:
+            if stall > 0.0 and scalars[2] > 0.0:
+                push = 0.0
+                for k in range(M.shape[1]):
+                    push += M[t, k] * M[t, k]
+                # A failed move: the motor pushed, the input (almost) did not change.
+                blocked = push > 0.0 and math.sqrt(step) < stall * scalars[1]
+            if step > 0.0 and not blocked:
                 scalars[2] += 1.0  # running mean of log |dx| over the steps that change
                 if scalars[2] == 1.0:
                     scalars[1] = math.sqrt(step)
@@ -256,7 +303,9 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         if not reset and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
             node_dirty[s1] |= AGED  # every edge of s1 changed: one flag, not one per edge
-        if not reset and s1 != s2:
+        if blocked and s2 >= 0:
+            _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, s2, M[t])
+        if not reset and s1 != s2 and not blocked:  # a failed move teaches no edge
             motor = M[t]
             if not trajectory:
                 # Step 7 (changed): strengthen the edge previous winner -> winner.

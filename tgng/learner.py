@@ -75,6 +75,16 @@ class TGNG:
         insertion) the winner's prototype moves that fraction of the way to the input,
         so with noisy readings it settles at the mean of the readings it wins rather
         than at the reading that made it. 0 keeps prototypes where they were inserted.
+    stall : float, default 0.0
+        :math:`\rho`, the detection of failed moves, for a world that changes: a step
+        whose motor is non-zero but whose input changed by less than ``stall`` times the
+        running geometric mean change of the input (steps that change it) is a failed
+        move, say into a passage that has closed. The winner's out-edges whose mean motor
+        vector points within 45 degrees of that motor then lose their experience in that
+        direction (:math:`exp_{uv} \leftarrow 0`), so plans stop crossing where the
+        world no longer lets the robot through, and a later traversal relearns the edge
+        from scratch. A failed move teaches no edge. 0 turns this off (the paper's edges
+        only grow, and are forgotten only by ageing).
 
     Attributes
     ----------
@@ -94,6 +104,10 @@ class TGNG:
         Steps since each edge last learned (GNG edge age).
     error_ : float
         :math:`\epsilon`, the global error (eq. 1).
+    input_change_ : float
+        The running geometric mean of the change of input between consecutive readings
+        (the steps that change it, failed moves left out); kept when ``theta="auto"`` or
+        ``stall`` > 0, else 0.
     previous_winner_ : int
         The node nearest to the last input (-1 before any input or after a reset
         row has not yet been seen).
@@ -164,6 +178,7 @@ class TGNG:
         ageing: str = "steps",
         min_share: float = 0.0,
         adapt: float = 0.0,
+        stall: float = 0.0,
     ) -> None:
         self.theta = theta
         self.delta = delta
@@ -174,6 +189,7 @@ class TGNG:
         self.ageing = ageing
         self.min_share = min_share
         self.adapt = adapt
+        self.stall = stall
 
     # ---------------------------------------------------------------- params
     @classmethod
@@ -233,6 +249,8 @@ class TGNG:
             v = getattr(self, name)
             if not (is_real(v) and 0 <= v <= 1):
                 raise bad(f"{name} must be in [0, 1], got {v!r}")
+        if not (is_real(self.stall) and 0 <= self.stall <= 1):
+            raise bad(f"stall must be in [0, 1], got {self.stall!r}")
 
     # --------------------------------------------------------------- learning
     def fit(self, sensors: ArrayLike, motors: ArrayLike | None,
@@ -330,7 +348,7 @@ class TGNG:
             done, code = _k.learn(
                 X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
                 self.association == "trajectory", max_age, self.ageing == "transitions",
-                float(self.adapt),
+                float(self.adapt), float(self.stall),
                 self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,
                 self._exp, self._mv, self._age, self._counts, self._scalars, self._prev,
                 self._prev_x, self._node_dirty, self._edge_dirty, self._cand, self._delta_d,
@@ -518,6 +536,11 @@ class TGNG:
     def error_(self) -> float:
         self._check_fitted()
         return float(self._scalars[0])
+
+    @property
+    def input_change_(self) -> float:
+        self._check_fitted()
+        return float(self._scalars[1])
 
     @property
     def previous_winner_(self) -> int:

@@ -218,6 +218,7 @@ def explore(
     p: float = P_TURN,
     distance_scale: float = DISTANCE_SCALE,
     seed: int | np.random.Generator | None = None,
+    start: ArrayLike | None = None,
 ) -> Trajectory:
     """Explore a maze at random, as the paper's robot does (section III).
 
@@ -246,10 +247,19 @@ def explore(
         Distance-sensor units per block.
     seed : int, Generator or None
         The only source of randomness: the same seed gives the same trajectory.
+    start : array-like of shape (2,), optional
+        Start here, a position in a free block (say where an earlier exploration ended,
+        in a maze that has since changed), instead of at a random block's centre.
 
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    ValueError
+        On a bad ``n_steps``, ``p`` or ``step_length``, or a ``start`` outside the free
+        blocks.
     """
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps!r}")
@@ -260,8 +270,15 @@ def explore(
     maze = _as_maze(maze)
     code = _sensor_code(sensor)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    blocks = maze.free_blocks()
-    pos = maze.block_center(*blocks[rng.integers(len(blocks))])
+    if start is None:
+        blocks = maze.free_blocks()
+        pos = maze.block_center(*blocks[rng.integers(len(blocks))])
+    else:
+        pos = np.array(start, dtype=np.float64)
+        if pos.shape != (2,) or not np.all(np.isfinite(pos)) \
+                or not (0 <= pos[1] < maze.shape[0] and 0 <= pos[0] < maze.shape[1]) \
+                or maze.grid[maze.block_of(*pos)] != FREE:
+            raise ValueError(f"start {start!r} is not a position in a free block")
     heading = rng.uniform(0.0, 2.0 * math.pi)
     d = sensor_dim(sensor)
     sensors = np.empty((n_steps, d))

@@ -42,6 +42,7 @@ from __future__ import annotations
 import heapq
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -374,6 +375,53 @@ class Maze:
                     dist[nr, nc] = d + w
                     heapq.heappush(heap, (d + w, (nr, nc)))
         return dist
+
+    def changed(self, *, close: Sequence[tuple[int, int]] = (),
+                remove_pairs: Sequence[int] = ()) -> Maze:
+        """The same maze after the world changed: a new :class:`Maze` (this one is kept).
+
+        Parameters
+        ----------
+        close : sequence of (row, col)
+            Free blocks that become walls (a passage closes).
+        remove_pairs : sequence of int
+            Indices into :attr:`pairs` of teleporter pairs that are taken away; both of
+            their blocks become walls, so a step into one fails as into any wall.
+
+        The name and the location rule are kept; the evaluation locations of the changed
+        maze may differ, so an experiment that compares before and after keeps the
+        original's (:func:`tgng.evaluation.score_map` ``locations``).
+
+        Raises
+        ------
+        ValueError
+            If a block to close is not free, or a pair index is out of range.
+
+        Examples
+        --------
+        >>> m = Maze.load("teleport")
+        >>> len(m.changed(remove_pairs=[0]).pairs) == len(m.pairs) - 1
+        True
+        """
+        grid = self.grid.copy()
+        exits = self.exits.copy()
+        for row, col in close:
+            if not (0 <= row < grid.shape[0] and 0 <= col < grid.shape[1]) \
+                    or grid[row, col] != FREE:
+                raise ValueError(f"block ({row}, {col}) is not a free block of {self.name}")
+            grid[row, col] = WALL
+        drop = set()
+        for i in remove_pairs:
+            if not 0 <= i < len(self.pairs):
+                raise ValueError(f"{self.name} has no teleporter pair {i} "
+                                 f"(it has {len(self.pairs)})")
+            drop.add(i)
+            for block in self.pairs[i]:
+                grid[block] = WALL
+                exits[block] = np.nan
+        pairs = tuple(p for i, p in enumerate(self.pairs) if i not in drop)
+        return Maze(grid=grid, exits=exits, pairs=pairs, name=self.name,
+                    location_rule=self.location_rule)
 
     def __repr__(self) -> str:
         H, W = self.shape
