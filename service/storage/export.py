@@ -1,8 +1,15 @@
-"""Map snapshots in and out: networkx node-link JSON (exact, re-importable), GraphML, GeoJSON."""
+"""Map snapshots in and out: networkx node-link JSON (exact, re-importable), GraphML, GeoJSON.
 
-import io
+The JSON and GraphML exports are also written piece by piece (:func:`iter_node_link`,
+:func:`iter_graphml`), from the state's arrays a batch of rows at a time, so that serving a
+large map never builds its whole text, nor a Python object per node and edge, at once.
+"""
+
+import json
 import re
+from collections.abc import Iterator
 from typing import Any
+from xml.sax.saxutils import escape
 
 import networkx as nx
 import numpy as np
@@ -100,22 +107,148 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
     return name, state
 
 
-def to_graphml(name: str, state: TGNGState) -> bytes:
-    """GraphML of the traversable graph (scalar attributes only: p0.. x y, experience, m0..)."""
+#: Rows (nodes or edges) serialised per piece of a streamed export.
+BATCH_ROWS = 2048
+# Compact, and NaN refused as json.dumps(allow_nan=False) does: .encode() is the C encoder.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
+def _json_rows(batches: Iterator[list[Any]]) -> Iterator[str]:
+    """A JSON array written from batches of its items."""
+    yield "["
+    first = True
+    for batch in batches:
+        if batch:
+            yield ("" if first else ",") + _JSON.encode(batch)[1:-1]
+            first = False
+    yield "]"
+
+
+def _array_rows(array: np.ndarray[Any, Any]) -> Iterator[list[Any]]:
+    """An array's rows as JSON values, a batch at a time."""
+    for lo in range(0, len(array), BATCH_ROWS):
+        yield array[lo : lo + BATCH_ROWS].tolist()
+
+
+def iter_node_link(name: str, state: TGNGState) -> Iterator[bytes]:
+    """:func:`to_node_link` as compact JSON (floats exact, no NaN), byte for byte what
+    ``json.dumps(to_node_link(name, state), separators=(",", ":"), allow_nan=False)`` gives,
+    in pieces of at most :data:`BATCH_ROWS` rows."""
     sg = SensorimotorGraph.from_state(state)
-    g: nx.DiGraph[int] = nx.DiGraph(name=name)
-    for i, w in enumerate(sg.nodes):
-        attrs = {f"p{k}": float(v) for k, v in enumerate(w)}
-        if len(w) >= 2:
-            attrs |= {"x": float(w[0]), "y": float(w[1])}
-        g.add_node(i, **attrs)
-    for s, t, mv, ex in zip(sg.sources, sg.indices, sg.motor, sg.experience, strict=True):
-        g.add_edge(
-            int(s), int(t), experience=float(ex), **{f"m{k}": float(v) for k, v in enumerate(mv)}
-        )
-    buf = io.BytesIO()
-    nx.write_graphml(g, buf)
-    return buf.getvalue()
+    scalars = state.scalars()
+    outside = {key: scalars.pop(key) for key in _OUTSIDE_LEARNER if key in scalars}
+    graph = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "sensor_dim": outside["sensor_dim"],
+        "motor_dim": outside["motor_dim"],
+        "params": outside["params"],
+    }
+    head = _JSON.encode({"directed": True, "multigraph": False, "graph": graph})
+    yield (head[:-2] + ',"learner":' + _JSON.encode(scalars)[:-1]).encode()
+    for field in (*state.NODE_FIELDS, *state.EDGE_FIELDS):
+        if field not in _OUTSIDE_LEARNER:
+            yield f",{_JSON.encode(field)}:".encode()
+            yield from (text.encode() for text in _json_rows(_array_rows(getattr(state, field))))
+    yield b'}},"nodes":'
+
+    def nodes() -> Iterator[list[Any]]:
+        for lo in range(0, sg.n_nodes, BATCH_ROWS):
+            rows = sg.nodes[lo : lo + BATCH_ROWS].tolist()
+            yield [{"prototype": w, "id": lo + i} for i, w in enumerate(rows)]
+
+    def edges() -> Iterator[list[Any]]:
+        for lo in range(0, len(sg.sources), BATCH_ROWS):
+            hi = lo + BATCH_ROWS
+            yield [
+                {"motor": mv, "experience": ex, "source": s, "target": t}
+                for s, t, mv, ex in zip(
+                    sg.sources[lo:hi].tolist(),
+                    sg.indices[lo:hi].tolist(),
+                    sg.motor[lo:hi].tolist(),
+                    sg.experience[lo:hi].tolist(),
+                    strict=True,
+                )
+            ]
+
+    yield from (text.encode() for text in _json_rows(nodes()))
+    yield b',"edges":'
+    yield from (text.encode() for text in _json_rows(edges()))
+    yield b"}"
+
+
+_GRAPHML_HEAD = (
+    "<?xml version='1.0' encoding='utf-8'?>\n"
+    '<graphml xmlns="http://graphml.graphdrawing.org/xmlns" '
+    'xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" '
+    'xsi:schemaLocation="http://graphml.graphdrawing.org/xmlns '
+    'http://graphml.graphdrawing.org/xmlns/1.0/graphml.xsd">\n'
+)
+
+
+def iter_graphml(name: str, state: TGNGState) -> Iterator[bytes]:
+    """GraphML of the traversable graph (scalar attributes only: p0.. x y, experience, m0..),
+    byte for byte what ``networkx.write_graphml`` writes for it, in pieces of at most
+    :data:`BATCH_ROWS` nodes or edges."""
+    sg = SensorimotorGraph.from_state(state)
+    n, d = sg.nodes.shape
+    m = sg.motor.shape[1]
+    # networkx numbers the keys in the order it meets them (the graph's name, then the first
+    # node's attributes, then the first edge's) and lists them last one first.
+    keys = [("graph", "name", "string")]
+    if n:
+        keys += [("node", f"p{k}", "double") for k in range(d)]
+        keys += [("node", a, "double") for a in ("x", "y")] if d >= 2 else []
+    if len(sg.sources):
+        keys += [("edge", a, "double") for a in ("experience", *(f"m{k}" for k in range(m)))]
+    ids = {(scope, attr): f"d{i}" for i, (scope, attr, _) in enumerate(keys)}
+    lines = [
+        f'  <key id="d{i}" for="{scope}" attr.name="{attr}" attr.type="{kind}" />\n'
+        for i, (scope, attr, kind) in reversed(list(enumerate(keys)))
+    ]
+    yield (_GRAPHML_HEAD + "".join(lines) + '  <graph edgedefault="directed">\n').encode()
+    node_keys = [ids["node", f"p{k}"] for k in range(d)] if n else []
+    if n and d >= 2:
+        node_keys += [ids["node", "x"], ids["node", "y"]]
+    for lo in range(0, n, BATCH_ROWS):
+        rows = sg.nodes[lo : lo + BATCH_ROWS].tolist()
+        out = []
+        for i, w in enumerate(rows, start=lo):
+            values = w + w[:2] if d >= 2 else w
+            out.append(f'    <node id="{i}">\n')
+            out.extend(
+                f'      <data key="{k}">{v!r}</data>\n'
+                for k, v in zip(node_keys, values, strict=True)
+            )
+            out.append("    </node>\n")
+        yield "".join(out).encode()
+    if len(sg.sources):
+        edge_keys = [ids["edge", "experience"], *(ids["edge", f"m{k}"] for k in range(m))]
+    for lo in range(0, len(sg.sources), BATCH_ROWS):
+        hi = lo + BATCH_ROWS
+        out = []
+        for s, t, mv, ex in zip(
+            sg.sources[lo:hi].tolist(),
+            sg.indices[lo:hi].tolist(),
+            sg.motor[lo:hi].tolist(),
+            sg.experience[lo:hi].tolist(),
+            strict=True,
+        ):
+            out.append(f'    <edge source="{s}" target="{t}">\n')
+            out.extend(
+                f'      <data key="{k}">{v!r}</data>\n'
+                for k, v in zip(edge_keys, [ex, *mv], strict=True)
+            )
+            out.append("    </edge>\n")
+        yield "".join(out).encode()
+    tail = f'    <data key="d0">{escape(name)}</data>\n  </graph>\n</graphml>\n'
+    yield tail.encode("utf-8", "xmlcharrefreplace")
+
+
+def to_graphml(name: str, state: TGNGState) -> bytes:
+    """:func:`iter_graphml` joined."""
+    return b"".join(iter_graphml(name, state))
 
 
 def to_geojson(name: str, state: TGNGState) -> dict[str, Any]:

@@ -28,6 +28,7 @@ _BODY = {
                 "parameter).",
             },
         },
+        "description": "Either media type may be sent with Content-Encoding: gzip.",
     }
 }
 
@@ -40,11 +41,17 @@ _BODY = {
         status.HTTP_409_CONFLICT: {
             "description": "expected_steps differs from the map's step count"
         },
+        status.HTTP_400_BAD_REQUEST: {
+            "description": "Not JSON (code 'malformed_json'), or a corrupt gzip body (code "
+            "'invalid_content_encoding')"
+        },
         status.HTTP_413_CONTENT_TOO_LARGE: {
-            "description": "Too many observations or too large a body"
+            "description": "Too many observations or too large a body (sent, or once a gzip "
+            "body is inflated)"
         },
         status.HTTP_415_UNSUPPORTED_MEDIA_TYPE: {
-            "description": "Neither application/json nor application/x-ndjson"
+            "description": "Neither application/json nor application/x-ndjson, or a "
+            "Content-Encoding other than gzip (code 'unsupported_content_encoding')"
         },
         status.HTTP_422_UNPROCESSABLE_CONTENT: {
             "description": "A bad observation (the problem names its line), or a node that "

@@ -1,11 +1,13 @@
 """Whole-map snapshots: export in three formats, and import of the exact JSON form."""
 
 import json
+import zlib
+from collections.abc import Iterable, Iterator
 from enum import StrEnum
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Request, Response, status
-from fastapi.responses import JSONResponse
+from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from service.api.bodies import require_json
@@ -41,6 +43,50 @@ def _dumps(data: Any) -> bytes:
     return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
 
 
+# zlib level 1: a third of level 6's CPU for a snapshot, and most of its saving on JSON and
+# GraphML (see docs/service.md, Limits).
+GZIP_LEVEL = 1
+GZIP_PIECE = 256 * 1024  # compressed bytes gathered before a piece is sent
+
+
+def accepts_gzip(accept_encoding: str | None) -> bool:
+    """Whether an Accept-Encoding header admits gzip (named, or by ``*``, with q > 0)."""
+    if not accept_encoding:
+        return False
+    weights: dict[str, float] = {}
+    for item in accept_encoding.split(","):
+        coding, _, params = item.partition(";")
+        q = 1.0
+        for param in params.split(";"):
+            key, _, value = param.partition("=")
+            if key.strip().lower() == "q":
+                try:
+                    q = float(value)
+                except ValueError:
+                    q = 0.0
+        weights[coding.strip().lower()] = q
+    q = weights.get("gzip", weights.get("x-gzip", weights.get("*", 0.0)))
+    return q > 0
+
+
+def gzipped(pieces: Iterable[bytes]) -> Iterator[bytes]:
+    """``pieces`` as one gzip stream, compressed as they come, in pieces of about
+    :data:`GZIP_PIECE` bytes."""
+    deflate = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, 16 + zlib.MAX_WBITS)
+    out: list[bytes] = []
+    size = 0
+    for piece in pieces:
+        chunk = deflate.compress(piece)
+        if chunk:
+            out.append(chunk)
+            size += len(chunk)
+            if size >= GZIP_PIECE:
+                yield b"".join(out)
+                out, size = [], 0
+    out.append(deflate.flush())
+    yield b"".join(out)
+
+
 @router.get(
     "/{map_id}/snapshot",
     response_class=Response,
@@ -48,7 +94,8 @@ def _dumps(data: Any) -> bytes:
         status.HTTP_200_OK: {
             "description": "json: networkx node-link data (edge list under 'edges', "
             "parameters and learner state under 'graph'); graphml; geojson (2-D maps). "
-            "The X-Map-Version header gives the version.",
+            "The X-Map-Version header gives the version. Sent as it is written (chunked); "
+            "gzip-encoded (Content-Encoding: gzip) when Accept-Encoding admits gzip.",
             "content": {media: {} for media in _MEDIA.values()},
         }
     },
@@ -57,17 +104,23 @@ def read_snapshot(
     map_id: MapId,
     factory: SessionmakerDep,
     format: Annotated[SnapshotFormat, Query(description="Encoding.")] = SnapshotFormat.json,
+    accept_encoding: Annotated[str | None, Header(include_in_schema=False)] = None,
 ) -> Response:
     """The whole map at its newest version."""
     row, state = store.read_map_state(factory, map_id)
-    headers = {"X-Map-Version": str(row.version)}
+    headers = {"X-Map-Version": str(row.version), "Vary": "Accept-Encoding"}
+    pieces: Iterable[bytes]
     if format is SnapshotFormat.graphml:
-        content = export.to_graphml(row.name, state)
+        pieces = export.iter_graphml(row.name, state)
     elif format is SnapshotFormat.geojson:
-        content = _dumps(export.to_geojson(row.name, state))
+        pieces = [_dumps(export.to_geojson(row.name, state))]
     else:
-        content = _dumps(export.to_node_link(row.name, state))
-    return Response(content, media_type=_MEDIA[format], headers=headers)
+        pieces = export.iter_node_link(row.name, state)
+    if accepts_gzip(accept_encoding):
+        headers["Content-Encoding"] = "gzip"
+        pieces = gzipped(pieces)
+    # A sync iterator: Starlette runs each step in the threadpool, off the event loop.
+    return StreamingResponse(iter(pieces), media_type=_MEDIA[format], headers=headers)
 
 
 @router.post(
@@ -78,11 +131,15 @@ def read_snapshot(
         "requestBody": {
             "required": True,
             "content": {"application/json": {"schema": {"type": "object"}}},
-            "description": "A JSON snapshot from GET /v1/maps/{map_id}/snapshot.",
+            "description": "A JSON snapshot from GET /v1/maps/{map_id}/snapshot; it may be "
+            "sent with Content-Encoding: gzip (inflated as it arrives, within "
+            "TGNG_MAX_INFLATED_BODY_BYTES).",
         }
     },
     responses={
-        413: {"description": "Too many nodes, or too large a body"},
+        400: {"description": "Not JSON, or a corrupt gzip body (code 'invalid_content_encoding')"},
+        413: {"description": "Too many nodes, or too large a body (sent, or once inflated)"},
+        415: {"description": "Not application/json, or a Content-Encoding other than gzip"},
         422: {"description": "Not a valid snapshot, or a node with too many neighbours"},
         503: {"description": "The database's write lock was not granted in time (Retry-After)"},
     },
