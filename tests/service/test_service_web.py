@@ -185,6 +185,13 @@ def test_page_plans_what_plan_plans_and_follows_growth(page: Any, live_url: str)
         assert row.locator("td").nth(5).inner_text() == str(grown)
         _screenshot(page, "web-grown.png")
 
+        # A value the API refuses: its problem is shown, and the stale path is not drawn.
+        page.fill("#penalty", "2")
+        page.locator("#penalty").dispatch_event("change")
+        page.wait_for_selector("#error:has-text('invalid_request')")
+        assert "direction_penalties" in page.locator("#error").inner_text()
+        assert page.locator("#plan-path").count() == 0
+
 
 def test_page_and_assets_are_public_and_outside_the_spec(
     live_url: str, settings: Settings
