@@ -48,6 +48,18 @@ class Settings(BaseSettings):
         description="Longest wait for the next part of a request body (408 past it).",
     )
     max_k: int = Field(1000, ge=1, description="Largest k accepted by /locate.")
+    max_table_cells: int = Field(
+        10_000,
+        ge=1,
+        description="Most cells (sources times targets) of one /table request "
+        "(413 table_too_large past it).",
+    )
+    max_reachable_nodes: int = Field(
+        10_000,
+        ge=1,
+        description="Most candidate nodes (each a goal field of its own) that one /reachable "
+        "bound may take in (413 reachable_too_large past it).",
+    )
     plan_cache_size: int = Field(
         256, ge=0, description="Goal activations kept per map version for /act and /plan."
     )

@@ -30,7 +30,9 @@ from service.exceptions import (
     NotTwoDimensional,
     Overloaded,
     RateLimited,
+    ReachableTooLarge,
     StepsMismatch,
+    TableTooLarge,
     TooManyNodes,
     TooManyObservations,
     Unauthorized,
@@ -89,6 +91,10 @@ PROBLEMS: dict[type[Exception], Problem] = {
         413, "too_many_observations", "Too many observations", ("limit",)
     ),
     TooManyNodes: Problem(413, "too_many_nodes", "Too many nodes", ("limit",)),
+    TableTooLarge: Problem(413, "table_too_large", "Table too large", ("cells", "limit")),
+    ReachableTooLarge: Problem(
+        413, "reachable_too_large", "Reachable too large", ("candidates", "limit")
+    ),
     DegreeTooLarge: Problem(
         422, "degree_too_large", "Degree too large", ("node", "degree", "limit")
     ),

@@ -90,6 +90,31 @@ class TooManyNodes(ServiceError):
         self.limit = limit
 
 
+class TableTooLarge(ServiceError):
+    """A /table of more than ``limit`` cells (sources times targets)."""
+
+    def __init__(self, sources: int, targets: int, limit: int) -> None:
+        super().__init__(
+            f"{sources} sources x {targets} targets is {sources * targets} cells; at most "
+            f"{limit} are accepted per request"
+        )
+        self.cells = sources * targets
+        self.limit = limit
+
+
+class ReachableTooLarge(ServiceError):
+    """A /reachable bound that takes in more than ``limit`` candidate nodes, each of which
+    needs a goal field of its own."""
+
+    def __init__(self, candidates: int, limit: int) -> None:
+        super().__init__(
+            f"the bound takes in {candidates} candidate nodes; at most {limit} are accepted "
+            "per request (lower the bound)"
+        )
+        self.candidates = candidates
+        self.limit = limit
+
+
 class DegreeTooLarge(ServiceError):
     """A map (imported, or as an ingest would leave it) with a node of more than ``limit``
     neighbours: the learner keeps a dense row of that width for every node."""

@@ -23,7 +23,7 @@ _RANK = {name: rank for rank, name in enumerate(SCOPES)}
 #: assets). The pages hold no data: what they show, they ask the API for with the user's key.
 PUBLIC_PATHS = frozenset({"/health", "/openapi.json", "/docs", "/redoc", "/"})
 PUBLIC_PREFIXES = ("/docs/", "/web/")
-_READ_POSTS = ("/locate", "/plan", "/act")
+_READ_POSTS = ("/locate", "/plan", "/act", "/table", "/reachable")
 
 
 def required_scope(method: str, path: str) -> str | None:

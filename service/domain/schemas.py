@@ -224,6 +224,63 @@ class PlanPublic(BaseModel):
     hops: int
 
 
+class TableRequest(_Body):
+    """Plans from every source to every target, summarised (a many-to-many cost table)."""
+
+    sources: list[Place] = Field(min_length=1)
+    targets: list[Place] = Field(min_length=1)
+    constraints: ConstraintsIn = Field(default_factory=ConstraintsIn)
+    gamma: Gamma = 0.9
+
+
+class TablePublic(BaseModel):
+    """Row i, column j: /plan's answer from source i to target j; null where it has no path."""
+
+    version: int
+    source_nodes: list[int]
+    target_nodes: list[int]
+    cost: list[list[float | None]] = Field(description="/plan's cost, -log of the activation.")
+    length: list[list[float | None]] = Field(description="/plan's length.")
+    hops: list[list[int | None]] = Field(description="/plan's hops.")
+
+
+Bound = Annotated[Finite, Field(ge=0)]
+
+
+class ReachableRequest(_Body):
+    """A start and a bound on the plans' cost or length (exactly one)."""
+
+    start: Place
+    max_cost: Bound | None = Field(
+        None, description="Nodes whose plan from the start has at most this cost."
+    )
+    max_length: Bound | None = Field(
+        None,
+        description="Nodes whose plan from the start is at most this long (the planned "
+        "path's length; it is the cheapest path, not always the shortest).",
+    )
+    constraints: ConstraintsIn = Field(default_factory=ConstraintsIn)
+    gamma: Gamma = 0.9
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Self:
+        if (self.max_cost is None) == (self.max_length is None):
+            raise ValueError("give exactly one of 'max_cost' or 'max_length'")
+        return self
+
+
+class ReachablePublic(BaseModel):
+    """The nodes within the bound, cheapest first: element i of each list is about node i."""
+
+    version: int
+    start_node: int
+    nodes: list[int]
+    cost: list[float] = Field(description="/plan's cost from the start to the node.")
+    length: list[float] = Field(description="/plan's length from the start to the node.")
+    hops: list[int] = Field(description="/plan's hops from the start to the node.")
+    prototypes: list[list[float]] = Field(description="The nodes' prototypes.")
+
+
 class ActRequest(_Body):
     """One closed-loop control step: where am I, which way to the goal."""
 
