@@ -275,11 +275,12 @@ function draw() {
 
 function drawReachable(layer, geo) {
   const entries = state.reachable.entries;
-  const maxCost = entries.reduce((m, e) => Math.max(m, e.cost), 1e-9);
+  const top = entries.reduce((m, e) => Math.max(m, e.value), 1e-9);
+  layer.dataset.nodes = entries.map((e) => e.node).join(",");
   for (const e of entries) {
     if (e.node >= state.graph.nodes.length) continue;
     const [x, y] = state.graph.nodes[e.node];
-    const share = e.cost / maxCost; // 0 at the start, 1 at the bound
+    const share = e.value / top; // 0 at the start, 1 at the farthest
     el("circle", {
       cx: x, cy: -y, r: geo.r * 1.8, class: "reach", "data-node": e.node,
       "fill-opacity": (0.85 - 0.6 * share).toFixed(2),
@@ -308,7 +309,7 @@ function renderControls() {
     ? `cost ${p.cost.toFixed(3)} · length ${p.length.toFixed(2)} · ${p.hops} hops · nodes ${shortList(p.nodes)} (version ${p.version})`
     : state.start !== null && state.goal === null ? "click a goal" : "";
   const r = state.reachable;
-  $("reachable-summary").textContent = r ? `${r.entries.length} nodes within cost ${r.maxCost}` : "";
+  $("reachable-summary").textContent = r ? `${r.entries.length} nodes within ${r.bound} ${r.limit}` : "";
 }
 
 function shortList(nodes) {
@@ -341,12 +342,14 @@ async function requestReachable() {
     return;
   }
   const seq = ++state.reachableSeq;
-  const maxCost = Number.parseFloat($("reachable-cost").value);
-  const body = { start: { node: state.start }, max_cost: maxCost, constraints: constraints() };
+  const bound = $("reachable-bound").value; // max_cost or max_length
+  const limit = Number.parseFloat($("reachable-cost").value);
+  const body = { start: { node: state.start }, [bound]: limit, constraints: constraints() };
   try {
     const answer = await (await api(`/v1/maps/${state.mapId}/reachable`, { method: "POST", body })).json();
     if (seq !== state.reachableSeq) return;
-    state.reachable = { maxCost, entries: reachableEntries(answer) };
+    const field = bound === "max_cost" ? "cost" : "length";
+    state.reachable = { bound: field, limit, entries: reachableEntries(answer, field) };
     setError("reachable", null);
   } catch (error) {
     if (seq !== state.reachableSeq) return;
@@ -357,14 +360,9 @@ async function requestReachable() {
   renderControls();
 }
 
-// The nodes of a /reachable answer as [{node, cost}].
-function reachableEntries(answer) {
-  if (Array.isArray(answer.nodes) && answer.nodes.length && typeof answer.nodes[0] === "object") {
-    return answer.nodes.map((n) => ({ node: n.node, cost: n.cost }));
-  }
-  const nodes = answer.nodes || [];
-  const costs = answer.costs || answer.cost || [];
-  return nodes.map((node, i) => ({ node, cost: costs[i] ?? 0 }));
+// The nodes of a /reachable answer (parallel lists) as [{node, value}], value its cost or length.
+function reachableEntries(answer, field) {
+  return answer.nodes.map((node, i) => ({ node, value: answer[field][i] }));
 }
 
 function onMapClick(event) {
@@ -455,7 +453,9 @@ function init() {
     renderControls();
   });
   $("clear-regions").addEventListener("click", () => { state.regions = []; replan(); });
-  for (const input of document.querySelectorAll("#controls input")) input.addEventListener("change", replan);
+  for (const input of document.querySelectorAll("#controls input, #controls select")) {
+    input.addEventListener("change", replan);
+  }
   const match = /^#map=(\d+)$/.exec(location.hash);
   if (match) state.mapId = Number(match[1]);
   renderKeyState();
