@@ -16,7 +16,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numba
 import numpy as np
@@ -38,7 +38,7 @@ from tgng.world.env import (
 from tgng.world.maze import Maze
 
 __all__ = ["MAX_STEPS", "step_limit", "Episode", "MapScore", "SeedResult", "run_episode",
-           "score_map", "run_seed", "evaluate", "summarize"]
+           "score_map", "MapLearner", "run_seed", "evaluate", "summarize"]
 
 #: Default step limit of one closed-loop run (about 7 times the longest optimal
 #: path of the shipped mazes at the default step length).
@@ -309,15 +309,33 @@ class SeedResult:
                 **asdict(self.score), **self.extra}
 
 
+class MapLearner(Protocol):
+    """What :func:`run_seed` needs of a map learner other than TGNG (e.g. the baselines of
+    :mod:`tgng.baselines`): scikit-learn style parameters, streaming learning, the map."""
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]: ...
+
+    def partial_fit(self, sensors: Any, motors: Any, resets: Any = None) -> Any: ...
+
+    def graph(self) -> SensorimotorGraph: ...
+
+    @property
+    def n_edges_(self) -> int: ...
+
+
 def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int] = 100_000,
              seed: int = 0, noise: float = 0.0, learner: dict[str, Any] | None = None,
              mode: str = "weighted", constraints: Constraints | None = None,
              gamma: float = GAMMA, max_steps: int | None = None,
-             step_length: float = STEP_LENGTH) -> list[SeedResult]:
+             step_length: float = STEP_LENGTH,
+             model: MapLearner | None = None) -> list[SeedResult]:
     """Explore and learn with one seed, scoring the map after each of ``steps``.
 
     ``steps`` may be a list of checkpoints (increasing); the map is learned once,
     continuing from one checkpoint to the next. ``learner`` holds TGNG parameters.
+    ``model``, if given, learns instead of TGNG (``learner`` is then not used): a fresh
+    estimator of its class and parameters, ``type(model)(**model.get_params())``, learns
+    the same exploration and is scored the same way (e.g. :class:`tgng.baselines.GNG`).
     ``max_steps`` is the step limit of a goal-directed run; by default
     :func:`step_limit` of the step length, the same distance at any step length.
     Returns one :class:`SeedResult` per checkpoint.
@@ -332,7 +350,8 @@ def run_seed(maze: Maze | str, *, sensor: str = "xy", steps: int | Sequence[int]
     t0 = time.perf_counter()
     traj = explore(maze, checkpoints[-1], sensor=sensor, noise=noise, step_length=step_length,
                    seed=seed)
-    model = TGNG(**(learner or {}))
+    model = (TGNG(**(learner or {})) if model is None
+             else type(model)(**model.get_params()))  # unfitted, whatever was passed
     out, done = [], 0
     for n in checkpoints:
         model.partial_fit(traj.sensors[done:n], traj.motors[done:n], traj.resets[done:n])
