@@ -420,6 +420,141 @@ def plot_experiment(exp: Experiment, summaries: list[dict[str, Any]], path: str,
     plt.close(fig)
 
 
+#: The cases of ``tgng experiment baselines`` (issue 8, item 8): name -> (layouts or an
+#: ``islands`` style, sensor, learning steps).
+BASELINE_CASES: dict[str, tuple[tuple[str, ...], str, int]] = {
+    "teleport-xy-100k": (("teleport",), "xy", 100_000),
+    "teleport-xy-1M": (("teleport",), "xy", 1_000_000),
+    "islands-xy-100k": (("islands",), "xy", 100_000),  # the five held-out island layouts
+    "teleport-distance-1M": (("teleport",), "distance", 1_000_000),
+}
+
+
+def _baseline_models(sensor: str, steps: int, tgng_nodes: float) -> list[tuple[str, Any]]:
+    """The baselines of ``tgng experiment baselines`` as (label, model for ``run_seed``).
+
+    θ is the paper's per sensor; δ, β_m and ``max_age`` are TGNG's defaults. GNG gets TGNG's
+    node count (``tgng_nodes``, the mean over seeds on the layout) as its size, and Fritzke's
+    λ = 100, lowered where needed so that it reaches that size by half the stream.
+    """
+    from tgng.baselines import GNG, GridMap, SensoryTGNG
+    from tgng.learner import TGNG
+
+    theta = DEFAULT_THETA[sensor]
+    tgng = TGNG().get_params()
+    n = max(2, round(tgng_nodes))
+    return [
+        ("GNG", GNG(max_nodes=n, insert_every=min(100, max(1, steps // (2 * n))),
+                    max_age=tgng["max_age"], beta_m=tgng["beta_m"])),
+        ("TGNG, sensory edges", SensoryTGNG(theta=theta, delta=tgng["delta"],
+                                            beta_m=tgng["beta_m"], max_age=tgng["max_age"])),
+        ("grid", GridMap(theta=theta, beta_m=tgng["beta_m"])),
+    ]
+
+
+def _baseline_summary(rows: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
+    """Mean and sample SD over runs (layouts x seeds) of the figures the report shows."""
+    import numpy as np
+
+    out = {}
+    for key in ("success", "edges_per_node", "path_ratio", "planned_length", "nodes", "edges"):
+        v = np.array([r[key] for r in rows], dtype=float)
+        v = v[np.isfinite(v)]
+        out[key] = ((float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0) if len(v)
+                    else (math.nan, math.nan))
+    return out
+
+
+def _learn_baseline(cache: _Cache, options: dict[str, Any], described: dict[str, Any],
+                    model: Any, steps: int, args: argparse.Namespace,
+                    what: str) -> list[SeedResult]:
+    """One method on one layout: ``run_seed`` per seed with ``model`` (None: TGNG), or the
+    results kept in ``cache``."""
+    key = json.dumps([described, repr(model), args.seeds], sort_keys=True, default=str)
+    runs = cache.get(key, [steps])
+    if runs is None:
+        t1 = time.perf_counter()
+        print(f"[baselines] {what}: {args.seeds} seeds × {steps:,} steps ...", file=sys.stderr,
+              flush=True)
+        runs = run_seeds({**options, "model": model}, steps, range(args.seeds), args.jobs)
+        cache.put(key, [steps], runs)
+        print(f"[baselines] {what}: done in {time.perf_counter() - t1:.1f} s", file=sys.stderr,
+              flush=True)
+    return [run[0] for run in runs]
+
+
+def cmd_baselines(args: argparse.Namespace) -> int:
+    """``tgng experiment baselines``: TGNG against GNG, TGNG with sensory edges and a grid map
+    (:mod:`tgng.baselines`), each learned from the same explorations and scored by the same
+    planner, controller and 72 pairs (:func:`tgng.evaluation.run_seed` with ``model=``)."""
+    import numpy as np
+
+    from tgng.cli import CLIError
+    from tgng.robustness import held_out_layouts
+
+    names = args.cases.split(",") if args.cases else list(BASELINE_CASES)
+    unknown = sorted(set(names) - set(BASELINE_CASES))
+    if unknown:
+        raise CLIError(f"unknown cases {unknown}; known: {', '.join(BASELINE_CASES)}", status=2)
+    cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    for name in names:
+        where, sensor, budget = BASELINE_CASES[name]
+        layouts = [lay for lay in held_out_layouts() if ":islands:" in lay] \
+            if where == ("islands",) else list(where)
+        steps = max(1, round(budget * args.scale))
+        for layout in layouts:
+            options, described = _options({"maze": layout, "sensor": sensor}, cache)
+            what = f"{name} {layout}"
+            tgng = _learn_baseline(cache, options, described, None, steps, args, f"{what} TGNG")
+            size = float(np.mean([r.score.nodes for r in tgng]))
+            methods = [("TGNG", None, tgng)] + [
+                (label, model, _learn_baseline(cache, options, described, model, steps, args,
+                                               f"{what} {label}"))
+                for label, model in _baseline_models(sensor, steps, size)]
+            for label, model, results in methods:
+                for r in results:
+                    s = r.score
+                    rows.append({"case": name, "method": label, "layout": layout,
+                                 "sensor": sensor, "steps": steps, "seed": r.seed,
+                                 "model": repr(model) if model is not None else "TGNG",
+                                 "success": s.success, "nodes": s.nodes, "edges": s.edges,
+                                 "edges_per_node": s.edges / s.nodes if s.nodes else math.nan,
+                                 "path_ratio": s.path_ratio, "planned_length": s.planned_length,
+                                 "seconds": r.seconds})
+    summary = []
+    head = (f"{'case':<22} {'method':<20} {'success /72':>13} {'edges/node':>12} "
+            f"{'path ratio':>12} {'nodes':>7} {'runs':>5}")
+    lines = [head, "-" * len(head)]
+    for name in names:
+        for label in dict.fromkeys(r["method"] for r in rows if r["case"] == name):
+            mine = [r for r in rows if r["case"] == name and r["method"] == label]
+            s = _baseline_summary(mine)
+            summary.append({"case": name, "method": label, "runs": len(mine),
+                            **{k: {"mean": m, "sd": sd} for k, (m, sd) in s.items()}})
+            lines.append(f"{name:<22} {label:<20} {s['success'][0]:>6.1f} ± "
+                         f"{s['success'][1]:<4.1f} {s['edges_per_node'][0]:>5.2f} ± "
+                         f"{s['edges_per_node'][1]:<4.2f}"
+                         f" {s['path_ratio'][0]:>5.2f} ± {s['path_ratio'][1]:<4.2f}"
+                         f" {s['nodes'][0]:>7.0f} {len(mine):>5}")
+    seconds = time.perf_counter() - t0
+    payload = {"experiment": "baselines", "command": " ".join(sys.argv), "seeds": args.seeds,
+               "scale": args.scale, "seconds": seconds, "summary": summary, "rows": rows}
+    base = os.path.join(args.out, "baselines")
+    with open(base + ".json", "w") as fh:
+        json.dump(payload, fh, indent=1, default=str)
+    with open(base + ".csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print("Baselines (issue 8, item 8): mean ± SD over layouts × seeds")
+    print("\n".join(lines))
+    print(f"baselines: {seconds:.1f} s; wrote {base}.json, {base}.csv")
+    return 0
+
+
 def cmd_robustness(args: argparse.Namespace) -> int:
     """``tgng experiment robustness``: the training / held-out protocol (tgng.robustness)."""
     from tgng import robustness
@@ -459,6 +594,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
     if args.name == "robustness":
         return cmd_robustness(args)
+    if args.name == "baselines":
+        return cmd_baselines(args)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
     t0 = time.perf_counter()
@@ -492,9 +629,11 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
                     + "\n  all     every experiment above (shared settings learned once; "
                       "the x,y-only experiments run first)"
                     + "\n  robustness  beyond the paper: defaults chosen on training layouts, "
-                      "reported on held-out ones (docs/robustness.md)")
-    p.add_argument("name", choices=[*names, "all", "robustness"], metavar="NAME",
-                   help="one of: " + ", ".join([*names, "all", "robustness"]))
+                      "reported on held-out ones (docs/robustness.md)"
+                    + "\n  baselines   TGNG against GNG, TGNG with sensory edges and a grid "
+                      "map (docs/baselines.md)")
+    p.add_argument("name", choices=[*names, "all", "robustness", "baselines"], metavar="NAME",
+                   help="one of: " + ", ".join([*names, "all", "robustness", "baselines"]))
     p.add_argument("--seeds", type=_positive_int, default=10,
                    help="seeds 0..N-1 per setting (default: 10, as in the paper)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
@@ -515,7 +654,8 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
                         "the paper's) or the training ones (generated seeds 0-99) "
                         "(default: held-out)")
     r.add_argument("--cases", default=None, metavar="A,B",
-                   help="cases to run, comma-separated (default: all; see tgng.robustness.CASES)")
+                   help="cases to run, comma-separated (default: all; see tgng.robustness.CASES"
+                        "; for baselines, tgng.experiments.BASELINE_CASES)")
     r.add_argument("--layouts", type=_positive_int, default=100,
                    help="training layouts to use, seeds 0..N-1 (default: 100)")
     r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
