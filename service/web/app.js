@@ -148,7 +148,8 @@ async function loadGraph() {
     const response = await api(`/v1/maps/${id}/snapshot?format=json`);
     const data = await response.json();
     if (id !== state.mapId) return;
-    const version = Number(response.headers.get("X-Map-Version"));
+    const header = response.headers.get("X-Map-Version"); // the version the snapshot is of
+    const version = header === null ? state.map.version : Number(header);
     state.graph = {
       version,
       name: data.graph.name,
