@@ -334,3 +334,15 @@ def test_a_replica_restarted_while_the_other_serves_answers_with_the_newest_vers
     a.start()
     with _client(a, token) as ca:
         assert set(_versions(ca, map_id).values()) == {3}
+
+
+def test_a_worker_out_of_pooled_connections_answers_503_not_500(make_client: Any) -> None:
+    # Pools sized small per replica (docs/deployment.md) queue requests for a connection for
+    # TGNG_POOL_TIMEOUT_S, then refuse them as busy: a retry, never a 500.
+    client = make_client(pool_size=1, pool_max_overflow=0, pool_timeout_s=0.2)
+    with client.app.state.engine.connect():  # hold the sessions' one connection
+        r = client.get("/v1/maps")
+        assert r.status_code == 503 and r.json()["code"] == "database_busy", r.text
+        assert r.headers["retry-after"] == "1"
+        assert client.get("/health").status_code == 200  # reads of its own pool still answer
+    assert client.get("/v1/maps").status_code == 200
