@@ -89,6 +89,7 @@ function renderMaps() {
     for (const value of [m.id, m.name, m.nodes, m.edges, m.steps, m.version]) {
       const td = document.createElement("td");
       td.textContent = typeof value === "number" ? value.toLocaleString("en") : value;
+      if (typeof value === "string") td.title = value; // the name, whole, where it is cut
       tr.append(td);
     }
     tr.tabIndex = 0;
@@ -230,7 +231,7 @@ function draw() {
   const defs = el("defs", {}, svg);
   const arrow = el("marker", {
     id: "arrow", viewBox: "0 0 10 10", refX: 5, refY: 5, orient: "auto",
-    markerUnits: "userSpaceOnUse", markerWidth: geo.r * 3, markerHeight: geo.r * 3,
+    markerUnits: "userSpaceOnUse", markerWidth: geo.r * 2.2, markerHeight: geo.r * 2.2,
   }, defs);
   el("path", { d: "M0,0 L10,5 L0,10 z", class: "arrow" }, arrow);
 
@@ -283,8 +284,8 @@ function drawReachable(layer, geo) {
     const [x, y] = state.graph.nodes[e.node];
     const share = e.value / top; // 0 at the start, 1 at the farthest
     el("circle", {
-      cx: x, cy: -y, r: geo.r * 1.8, class: "reach", "data-node": e.node,
-      "fill-opacity": (0.85 - 0.6 * share).toFixed(2),
+      cx: x, cy: -y, r: geo.r * 2.6, class: "reach", "data-node": e.node,
+      "fill-opacity": (0.9 - 0.5 * share).toFixed(2),
     }, layer);
   }
 }
