@@ -36,6 +36,7 @@ def test_gng_links_winner_and_second_winner_and_moves_them_by_eps():
     # Step 5: the squared distance to the winner accumulates (decay 1: nothing fades).
     assert np.allclose(model.error_, [0.3**2, 0.2**2])
     assert model.n_nodes_ == 2 and model.n_edges_ == 1 and model.n_steps_ == 4
+    assert (model.n_changes_, model.n_recorded_) == (2, 2)
 
 
 def test_gng_inserts_between_the_largest_errors_and_ages_out_edges_and_nodes():
@@ -87,6 +88,7 @@ def test_sensory_tgng_does_not_link_a_jump_that_tgng_links():
     tgng = TGNG(theta=0.5, delta=1.0).partial_fit(X, M)
     assert [2, 0] in tgng.edges_.tolist()  # temporal linking: the jump is an edge
     assert sensory.n_sensory_edges_ == 2 and sensory.n_edges_ == 2
+    assert (sensory.n_changes_, sensory.n_recorded_) == (3, 2)  # the jump is the lost one
 
 
 # -------------------------------------------------------------------------------- GridMap

@@ -126,11 +126,14 @@ def _remove(ends: np.ndarray, exp: np.ndarray, mv: np.ndarray, adj: np.ndarray,
 @numba.njit(cache=True)
 def _associate(ends: np.ndarray, exp: np.ndarray, mv: np.ndarray, adj: np.ndarray,
                adj_edge: np.ndarray, degree: np.ndarray, p: int, s1: int, motor: np.ndarray,
-               beta_m: float) -> None:
-    """eq. 2 with frac = 1 on the direction p -> s1 of the edge between them, if there is one."""
+               beta_m: float, changes: np.ndarray) -> None:
+    """eq. 2 with frac = 1 on the direction p -> s1 of the edge between them, if there is one;
+    ``changes`` counts [winner changes, changes recorded on an edge]."""
+    changes[0] += 1
     e = _find(adj, adj_edge, degree, p, s1)
     if e >= 0:
         mam_update(exp, mv, e, 0 if ends[e, 0] == p else 1, motor, 1.0, beta_m)
+        changes[1] += 1
 
 
 @numba.njit(cache=True)
@@ -139,13 +142,15 @@ def _gng_learn(X: np.ndarray, M: np.ndarray, R: np.ndarray, start: int, eps_b: f
                max_nodes: int, beta_m: float, W: np.ndarray, err: np.ndarray,
                alive: np.ndarray, adj: np.ndarray, adj_edge: np.ndarray, degree: np.ndarray,
                ends: np.ndarray, exp: np.ndarray, mv: np.ndarray, age: np.ndarray,
-               counts: np.ndarray, scale: np.ndarray, prev: np.ndarray) -> tuple[int, int]:
+               counts: np.ndarray, scale: np.ndarray, prev: np.ndarray,
+               changes: np.ndarray) -> tuple[int, int]:
     """GNG (Fritzke 1995) on rows ``start..``; returns (rows consumed, stop code).
 
     counts = [node slots used, edge slots used, largest degree, live nodes];
     scale[0] = g, the product of the decays so far: node i's error is err[i] * g (step 10
     multiplies every error by d; keeping g instead costs O(1) a step);
-    prev = [previous first winner (-1: none), steps learned].
+    prev = [previous first winner (-1: none), steps learned]; changes = [winner changes,
+    changes recorded on an edge].
     """
     t = start
     while t < X.shape[0]:
@@ -211,7 +216,7 @@ def _gng_learn(X: np.ndarray, M: np.ndarray, R: np.ndarray, start: int, eps_b: f
         # The motor: eq. 2 on the edge previous winner -> s1, if the edges above include it.
         p = prev[0]
         if not R[t] and p >= 0 and p != s1 and alive[p]:
-            _associate(ends, exp, mv, adj, adj_edge, degree, p, s1, M[t], beta_m)
+            _associate(ends, exp, mv, adj, adj_edge, degree, p, s1, M[t], beta_m, changes)
         prev[0] = s1
         prev[1] += 1
         # Step 9: every lam steps, a node r between the node q of largest error and its
@@ -256,11 +261,11 @@ def _sensory_tgng_learn(X: np.ndarray, M: np.ndarray, R: np.ndarray, start: int,
                         alive: np.ndarray, adj: np.ndarray, adj_edge: np.ndarray,
                         degree: np.ndarray, ends: np.ndarray, exp: np.ndarray, mv: np.ndarray,
                         age: np.ndarray, counts: np.ndarray, scalars: np.ndarray,
-                        prev: np.ndarray) -> tuple[int, int]:
+                        prev: np.ndarray, changes: np.ndarray) -> tuple[int, int]:
     """TGNG's growth with sensory edges on rows ``start..``; returns (rows consumed, code).
 
     counts = [nodes, edge slots used, largest degree]; scalars[0] = epsilon (eq. 1);
-    prev = [previous first winner (-1: none), steps learned].
+    prev = [previous first winner (-1: none), steps learned]; changes as :func:`_gng_learn`'s.
     """
     t = start
     while t < X.shape[0]:
@@ -309,7 +314,7 @@ def _sensory_tgng_learn(X: np.ndarray, M: np.ndarray, R: np.ndarray, start: int,
                 q += 1
         p = prev[0]
         if not R[t] and p >= 0 and p != s1:
-            _associate(ends, exp, mv, adj, adj_edge, degree, p, s1, M[t], beta_m)
+            _associate(ends, exp, mv, adj, adj_edge, degree, p, s1, M[t], beta_m, changes)
         prev[0] = s1
         prev[1] += 1
         t += 1
@@ -432,6 +437,7 @@ class _EdgeMap(_Estimator):
         self._mv = np.zeros((4 * nodes, 2, m))
         self._age = np.zeros(4 * nodes)
         self._prev = np.array([-1, 0], dtype=np.int64)
+        self._changes = np.zeros(2, dtype=np.int64)
 
     def _grow(self, code: int) -> None:
         if code == _FULL_NODES:
@@ -543,6 +549,19 @@ class _EdgeMap(_Estimator):
         return int(self._prev[1])
 
     @property
+    def n_changes_(self) -> int:
+        """Steps on which the first winner changed (not into an episode start)."""
+        self._check_fitted()
+        return int(self._changes[0])
+
+    @property
+    def n_recorded_(self) -> int:
+        """Of :attr:`n_changes_`, those between two nodes the map had an edge between: the
+        only ones that taught a motor vector (the rest is what sensory edges miss)."""
+        self._check_fitted()
+        return int(self._changes[1])
+
+    @property
     def n_features_in_(self) -> int:
         """:math:`d`, the length of a reading."""
         self._check_fitted()
@@ -610,6 +629,8 @@ class GNG(_EdgeMap):
     error_ : ndarray, shape (n_nodes,)
         The local errors :math:`E_i` (steps 5, 9d, 10).
     n_nodes_, n_edges_, n_sensory_edges_, n_steps_, n_features_in_ : int
+    n_changes_, n_recorded_ : int
+        Changes of winner, and those that an edge recorded.
 
     Notes
     -----
@@ -703,7 +724,7 @@ class GNG(_EdgeMap):
                 float(self.alpha), float(self.decay), max_age, cap, float(self.beta_m),
                 self._W, self._err, self._alive, self._adj, self._adj_edge, self._degree,
                 self._ends, self._exp, self._mv, self._age, self._counts, self._scale,
-                self._prev)
+                self._prev, self._changes)
             start += done
             if code:
                 self._grow(code)
@@ -745,6 +766,8 @@ class SensoryTGNG(_EdgeMap):
     error_ : float
         :math:`\epsilon` (eq. 1).
     n_nodes_, n_edges_, n_sensory_edges_, n_steps_, n_features_in_ : int
+    n_changes_, n_recorded_ : int
+        Changes of winner, and those that an edge recorded.
 
     Notes
     -----
@@ -806,7 +829,7 @@ class SensoryTGNG(_EdgeMap):
                 X, M, R, start, float(self.theta), float(self.delta), max_age,
                 float(self.beta_m), self._W, self._alive, self._adj, self._adj_edge,
                 self._degree, self._ends, self._exp, self._mv, self._age, self._counts,
-                self._scalars, self._prev)
+                self._scalars, self._prev, self._changes)
             start += done
             if code:
                 self._grow(code)
