@@ -36,6 +36,7 @@ from service.exceptions import (
     TooManyNodes,
     TooManyObservations,
     Unauthorized,
+    UnknownLayout,
     UnknownNode,
     UnsupportedContentEncoding,
     UnsupportedMediaType,
@@ -117,6 +118,7 @@ PROBLEMS: dict[type[Exception], Problem] = {
     InvalidConstraints: Problem(422, "invalid_constraints", "Invalid constraints"),
     NoPath: Problem(422, "unreachable", "Unreachable", ("reason",)),
     NotTwoDimensional: Problem(422, "not_two_dimensional", "Not two dimensional"),
+    UnknownLayout: Problem(422, "unknown_layout", "Unknown layout"),
     RateLimited: Problem(
         429,
         "rate_limited",

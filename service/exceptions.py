@@ -164,6 +164,10 @@ class NotTwoDimensional(ServiceError):
         self.dims = dims
 
 
+class UnknownLayout(ServiceError):
+    """A maze layout name that is neither shipped nor a valid generated one (or too large)."""
+
+
 class DatabaseUnavailable(ServiceError):
     """The database does not answer."""
 

@@ -13,7 +13,7 @@ from fastapi.routing import APIRoute
 import service
 from service.api.docs import install_docs
 from service.api.middleware import BodySizeLimit
-from service.api.routes import health, maps, navigation, observations, snapshots, web
+from service.api.routes import health, maps, navigation, observations, render, snapshots, web
 from service.api.security import Authenticate, LoadShed
 from service.config import Settings, get_settings
 from service.domain.auth import Authenticator, RateLimiter, required_scope
@@ -147,7 +147,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     # The read path first: FastAPI matches an included router's routes one by one, so the
     # routes an agent calls at every step are tried before all others.
-    for module in (navigation, health, maps, snapshots, observations, web):
+    for module in (navigation, health, maps, snapshots, observations, render, web):
         app.include_router(module.router)
     install_docs(app)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
