@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tgng._tgng_kernel import nearest
 from tgng.controller import MODES, motor_kernel
@@ -220,7 +221,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
               constraints: Constraints | None = None, gamma: float = GAMMA,
               max_steps: int = MAX_STEPS, max_step: float = STEP_LENGTH,
               distance_scale: float = DISTANCE_SCALE, n_edges: int | None = None,
-              seed: int | None = 0) -> MapScore:
+              seed: int | None = 0, locations: ArrayLike | None = None) -> MapScore:
     """Run the 72 start-goal pairs on a learned map (section III).
 
     Parameters
@@ -240,13 +241,18 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
         Undirected edge count to report (default: traversable directed edges).
     seed : int or None
         Seed of the sensor noise during the runs.
+    locations : array-like of shape (9, 2), optional
+        The start and goal positions (default: ``maze.evaluation_locations()``); e.g. the
+        original maze's after the world changed. Pairs whose goal cannot be reached from
+        the start in ``maze`` are not tried (nor counted in ``pairs``).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     maze = _as_maze(maze)
     code = _sensor_code(sensor)
     rng = np.random.default_rng(seed)
-    locations = maze.evaluation_locations()
+    locations = (maze.evaluation_locations() if locations is None
+                 else np.asarray(locations, dtype=np.float64))
     readings = np.empty((len(locations), graph.nodes.shape[1]))
     for i, loc in enumerate(locations):
         _kernels.sense(maze.grid, loc, code, distance_scale, readings[i])
@@ -258,7 +264,8 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
     for g, goal in enumerate(loc_nodes):
         field = goal_field(graph, goal, constraints, gamma=gamma)
         for s, start in enumerate(loc_nodes):
-            if s == g:
+            goal_block = maze.block_of(*locations[g])
+            if s == g or not math.isfinite(optimal[s][goal_block]):
                 continue
             pairs += 1
             with contextlib.suppress(NoPath):  # the planned length counts planned pairs
@@ -273,7 +280,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
             if run.success:
                 success += 1
                 walked.append(run.length)
-                opt = optimal[s][maze.block_of(*locations[g])]
+                opt = optimal[s][goal_block]
                 ratios.append(run.length / opt)
     return MapScore(
         success=success,

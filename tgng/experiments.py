@@ -590,12 +590,39 @@ def _setting(text: str) -> tuple[str, object]:
         return key, value
 
 
+#: The layouts of ``tgng experiment change`` by default: two paper layouts (the empty room
+#: has no passage to close) and one held-out generated layout per style.
+CHANGE_LAYOUTS = ("maze", "teleport", "generated:rooms:1000", "generated:corridors:1001",
+                  "generated:caves:1010", "generated:islands:1003")
+
+
+def cmd_change(args: argparse.Namespace) -> int:
+    """``tgng experiment change``: close a passage or remove a teleporter pair after
+    learning, keep exploring, score again (tgng.change)."""
+    from tgng import change
+
+    layouts = args.mazes.split(",") if args.mazes else list(CHANGE_LAYOUTS)
+    t0 = time.perf_counter()
+    rows = change.run_changes(layouts, seeds=args.seeds, jobs=args.jobs, learner=dict(args.set),
+                              steps=max(1, round(100_000 * args.scale)))
+    os.makedirs(args.out, exist_ok=True)
+    base = os.path.join(args.out, "change")
+    with open(base + ".json", "w") as fh:
+        json.dump({"command": " ".join(sys.argv), "seconds": time.perf_counter() - t0,
+                   "rows": rows}, fh, indent=1, default=str)
+    print(change.format_changes(rows))
+    print(f"wrote {base}.json")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
     if args.name == "robustness":
         return cmd_robustness(args)
     if args.name == "baselines":
         return cmd_baselines(args)
+    if args.name == "change":
+        return cmd_change(args)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
     t0 = time.perf_counter()
@@ -631,9 +658,12 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
                     + "\n  robustness  beyond the paper: defaults chosen on training layouts, "
                       "reported on held-out ones (docs/robustness.md)"
                     + "\n  baselines   TGNG against GNG, TGNG with sensory edges and a grid "
-                      "map (docs/baselines.md)")
-    p.add_argument("name", choices=[*names, "all", "robustness", "baselines"], metavar="NAME",
-                   help="one of: " + ", ".join([*names, "all", "robustness", "baselines"]))
+                      "map (docs/baselines.md)"
+                    + "\n  change      a world that changes: a passage closes or a teleporter "
+                      "goes after 100,000 steps (docs/robustness.md)")
+    extra = ["all", "robustness", "baselines", "change"]
+    p.add_argument("name", choices=[*names, *extra], metavar="NAME",
+                   help="one of: " + ", ".join([*names, *extra]))
     p.add_argument("--seeds", type=_positive_int, default=10,
                    help="seeds 0..N-1 per setting (default: 10, as in the paper)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
@@ -661,4 +691,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a TGNG parameter to override, e.g. min_share=0.3 (repeatable; tune "
                         "on the training split only)")
+    c = p.add_argument_group("change only")
+    c.add_argument("--mazes", default=None, metavar="A,B",
+                   help="layouts, comma-separated (default: " + ",".join(CHANGE_LAYOUTS) + ")")
     p.set_defaults(func=cmd_experiment)

@@ -1,0 +1,82 @@
+"""A world that changes (tgng.change): what is closed, how a plan is judged to cross it, and
+the failed-move rule re-routing a hand-built map."""
+
+import numpy as np
+import pytest
+
+from tgng.change import busiest_pair, busiest_passage, crosses, run_change
+from tgng.graph import SensorimotorGraph
+from tgng.learner import TGNG
+from tgng.planner import plan
+from tgng.world import WALL, Maze
+
+#: A square loop walked both ways, then two pushes (+1, 0) at node 0 that change nothing.
+LOOP_X = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0], [0.0, 1.0],
+                   [1.0, 1.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+LOOP_M = np.vstack([[0.0, 0.0], np.diff(LOOP_X[:9], axis=0), [[1.0, 0.0], [1.0, 0.0]]])
+LOOP_PARAMS = {"theta": 0.4, "delta": 1.0, "max_age": None, "stall": 0.1}
+
+
+def test_failed_moves_reroute_a_plan_around_the_blocked_edge():
+    before = TGNG(**LOOP_PARAMS).partial_fit(LOOP_X[:9], LOOP_M[:9])
+    after = TGNG(**LOOP_PARAMS).partial_fit(LOOP_X, LOOP_M)
+    assert plan(before.graph(), 0, 1).nodes == [0, 1]
+    assert plan(after.graph(), 0, 1).nodes == [0, 3, 2, 1]  # the long way round
+    plain = TGNG(**{**LOOP_PARAMS, "stall": 0.0}).partial_fit(LOOP_X, LOOP_M)
+    assert plan(plain.graph(), 0, 1).nodes == [0, 1]  # without the rule nothing changes
+
+
+CORRIDORS = """\
+#########
+#.......#
+#.#####.#
+#.#...#.#
+#.#...#.#
+#.......#
+#########
+"""
+
+
+def test_busiest_passage_closes_a_corridor_that_routes_can_go_around():
+    maze = Maze.from_text(CORRIDORS, name="loops")
+    run = busiest_passage(maze)
+    changed = maze.changed(close=run)
+    assert all(changed.grid[b] == WALL for b in run) and 1 <= len(run) <= 3
+    # every location stays reachable, and some route got longer
+    labels = changed.components()
+    locs = maze.evaluation_locations()
+    assert len({int(labels[maze.block_of(*p)]) for p in locs}) == 1
+    before = maze.optimal_distances(tuple(locs[0]))
+    after = changed.optimal_distances(tuple(locs[0]))
+    assert any(after[maze.block_of(*q)] > before[maze.block_of(*q)] for q in locs[1:])
+
+
+def test_busiest_pair_needs_teleporters():
+    with pytest.raises(ValueError, match="no teleporter pair"):
+        busiest_pair(Maze.load("empty"))
+    assert 0 <= busiest_pair(Maze.load("teleport")) < len(Maze.load("teleport").pairs)
+
+
+def test_crosses_by_node_hop_midpoint_or_teleport():
+    maze = Maze.from_text(CORRIDORS, name="loops")
+    H = maze.shape[0]
+    nodes = np.array([[1.5, H - 1 - 1 + 0.5], [2.5, H - 1 - 1 + 0.5], [3.5, H - 1 - 1 + 0.5],
+                      [7.5, H - 1 - 5 + 0.5]])
+    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
+                                         np.zeros((3, 2, 2)))
+    assert crosses(graph, [0, 1], maze, [(1, 2)])  # node 1 is in block (1, 2)
+    assert not crosses(graph, [0, 1], maze, [(1, 3)])
+    assert not crosses(graph, [2, 3], maze, [(5, 5)])  # a long hop far from it
+    assert crosses(graph, [2, 3], maze, [(1, 4)])  # a long hop starting next to it
+
+
+def test_run_change_scores_only_reachable_pairs_and_is_reproducible():
+    kwargs = {"seed": 0, "change": "close", "steps": 3000, "further": (0, 500)}
+    rows = run_change(CORRIDOR_MAZE, **kwargs)
+    assert [r["further"] for r in rows] == ["before", "driven", 0, 500]
+    assert all(0 <= r["success"] <= r["pairs"] for r in rows)
+    assert rows[0]["pairs"] == 72
+    assert rows == run_change(CORRIDOR_MAZE, **kwargs)
+
+
+CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")

@@ -1,0 +1,371 @@
+"""A world that changes: close a passage or take a teleporter pair away after learning.
+
+The paper's maps only grow. Here a map learned in one maze keeps learning in the same maze
+after it changed, and is scored on the start-goal pairs that are still reachable:
+
+* :func:`busiest_passage` and :func:`busiest_pair` choose what to change: the corridor
+  cross-section (or teleporter pair) whose loss makes the most routes between the nine
+  evaluation locations longer, among those that leave every location reachable, so that
+  the map must re-route rather than give up;
+* :func:`run_change` learns ``steps`` readings, changes the maze, streams further random
+  exploration from where the robot stood, and scores the map (on the original nine
+  locations) after each number of further steps;
+* :func:`drive_learning` drives to a goal in closed loop *while learning*, so that the
+  map sees the robot's own failed moves (the learner's ``stall`` rule), re-plans, and
+  :func:`run_change` records whether any plan still crosses what is gone.
+
+Two mechanisms forget: GNG's edge ageing (``max_age``: an edge whose ends keep winning
+without it being traversed is removed) and the learner's failed-move rule (``stall``: a
+motor that did not change the input resets the experience of the out-edges it
+contradicts). ``tgng experiment change`` runs it (docs/robustness.md, section 7).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from tgng.controller import control_motor
+from tgng.evaluation import score_map, step_limit
+from tgng.exceptions import NoPath
+from tgng.graph import SensorimotorGraph
+from tgng.learner import TGNG
+from tgng.planner import goal_field, plan
+from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
+from tgng.world.maze import FREE, Maze
+
+__all__ = ["CHANGES", "FURTHER", "busiest_passage", "busiest_pair", "crosses", "drive_learning",
+           "format_changes", "run_change", "run_changes"]
+
+#: What can change: a passage closes, or a teleporter pair is taken away.
+CHANGES = ("close", "teleporter")
+#: Further exploration steps after the change at which the map is scored.
+FURTHER = (0, 1_000, 2_000, 5_000, 10_000, 20_000)
+
+
+def _route_counts(maze: Maze, locations: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Per block, how many of the ordered location pairs have a shortest route through it."""
+    dist = [maze.optimal_distances(tuple(loc)) for loc in locations]
+    counts = np.zeros(maze.shape, dtype=np.int64)
+    for s, ds in enumerate(dist):
+        for g, dg in enumerate(dist):
+            total = ds[maze.block_of(*locations[g])]
+            if s == g or not math.isfinite(total):
+                continue
+            # a block is on a shortest route iff d(s, b) + d(b, g) = d(s, g)
+            # (moves are symmetric, so d(b, g) = d(g, b))
+            counts += np.isclose(ds + dg, total, rtol=0, atol=1e-9)
+    return counts, dist
+
+
+def _all_reachable(maze: Maze, locations: np.ndarray) -> bool:
+    labels = maze.components()
+    ids = {int(labels[maze.block_of(*loc)]) for loc in locations}
+    return len(ids) == 1 and 0 not in ids
+
+
+def _cross_section(maze: Maze, block: tuple[int, int], axis: int,
+                   widest: int) -> list[tuple[int, int]] | None:
+    """The run of free blocks through ``block`` along ``axis`` (0: a column, 1: a row), or
+    None if it is wider than ``widest`` blocks."""
+    run = [block]
+    for sign in (-1, 1):
+        r, c = block
+        while True:
+            r, c = (r + sign, c) if axis == 0 else (r, c + sign)
+            if maze.grid[r, c] != FREE:
+                break
+            run.append((r, c))
+            if len(run) > widest:
+                return None
+    return sorted(run)
+
+
+def busiest_passage(maze: Maze, locations: np.ndarray | None = None, *, widest: int = 3,
+                    candidates: int = 40) -> list[tuple[int, int]]:
+    """The passage to close: the cross-section of a corridor (a run of at most ``widest``
+    free blocks across it, along a row or a column) whose closing lengthens the most
+    routes between the locations, preferring cross-sections that leave every location
+    reachable (the map must then find another way); in a maze without loops every closing
+    cuts some pairs off, and the one that cuts or lengthens the most routes is taken.
+    Tried through the ``candidates`` blocks the most shortest routes cross; never a
+    location's own block or a teleporter's open side. Ties go to the first found.
+
+    Raises
+    ------
+    ValueError
+        If no route crosses such a cross-section.
+    """
+    locations = maze.evaluation_locations() if locations is None else np.asarray(locations)
+    counts, dist = _route_counts(maze, locations)
+    own = {maze.block_of(*loc) for loc in locations}
+    sides = {_front(maze, t) for pair in maze.pairs for t in pair}
+    for block in own:
+        counts[block] = 0
+    order = [(int(b[0]), int(b[1])) for b in np.argwhere(counts > 0)]
+    order.sort(key=lambda b: -int(counts[b]))
+    goals = [maze.block_of(*loc) for loc in locations]
+    best: tuple[tuple[bool, int], list[tuple[int, int]]] | None = None
+    seen: set[tuple[tuple[int, int], ...]] = set()
+    for block in order[:candidates]:
+        for axis in (0, 1):
+            run = _cross_section(maze, block, axis, widest)
+            if run is None or tuple(run) in seen or (own | sides) & set(run):
+                continue
+            seen.add(tuple(run))
+            changed = maze.changed(close=run)
+            after = [changed.optimal_distances(tuple(loc)) for loc in locations]
+            longer = sum(after[s][goals[g]] > dist[s][goals[g]] + 1e-9
+                         for s in range(len(goals)) for g in range(len(goals)) if s != g)
+            key = (_all_reachable(changed, locations), longer)
+            if longer and (best is None or key > best[0]):
+                best = (key, run)
+    if best is None:
+        raise ValueError(f"{maze.name}: no route between the locations crosses a corridor "
+                         f"at most {widest} blocks wide")
+    return best[1]
+
+
+def _front(maze: Maze, teleporter: tuple[int, int]) -> tuple[int, int]:
+    """The open side of a teleporter block (its one free orthogonal neighbour)."""
+    r, c = teleporter
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        if 0 <= r + dr < maze.shape[0] and 0 <= c + dc < maze.shape[1] \
+                and maze.grid[r + dr, c + dc] == FREE:
+            return (r + dr, c + dc)
+    raise ValueError(f"teleporter {teleporter} has no open side")
+
+
+def busiest_pair(maze: Maze, locations: np.ndarray | None = None) -> int:
+    """The index (into ``maze.pairs``) of the teleporter pair whose open-side blocks the
+    most shortest routes use, preferring pairs whose removal leaves every location
+    reachable.
+
+    Raises
+    ------
+    ValueError
+        If the maze has no teleporter.
+    """
+    if not maze.pairs:
+        raise ValueError(f"{maze.name} has no teleporter pair")
+    locations = maze.evaluation_locations() if locations is None else np.asarray(locations)
+    counts, _ = _route_counts(maze, locations)
+
+    def used(i: int) -> int:
+        return int(max(counts[_front(maze, t)] for t in maze.pairs[i]))
+
+    order = sorted(range(len(maze.pairs)), key=lambda i: -used(i))
+    for i in order:
+        if _all_reachable(maze.changed(remove_pairs=[i]), locations):
+            return i
+    return order[0]
+
+
+def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
+            blocks: Sequence[tuple[int, int]]) -> bool:
+    """Whether a planned path (x,y prototypes) goes through any of ``blocks``: a node of it,
+    or the midpoint of a hop (hops are about a step long), lies in one; or a hop longer
+    than 2 blocks (a teleport) starts within 1.5 blocks of one's centre (a teleporter
+    that is gone)."""
+    targets = {tuple(b) for b in blocks}
+    centres = np.array([maze.block_center(*b) for b in targets])
+    pts = graph.nodes[np.asarray(path, dtype=np.int64)]
+    if any(maze.block_of(*p) in targets for p in pts):
+        return True
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        if np.hypot(*(b - a)) > 2.0:
+            if np.min(np.hypot(*(centres - a).T)) <= 1.5:
+                return True
+        elif maze.block_of(*((a + b) / 2)) in targets:
+            return True
+    return False
+
+
+def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
+                   max_steps: int, step_length: float = STEP_LENGTH,
+                   mode: str = "weighted") -> dict[str, Any]:
+    """Drive from position ``start`` to node ``goal`` in closed loop, learning every step.
+
+    Each reading and the motor that led to it are streamed into ``model`` (its failed moves
+    included), and the goal field is recomputed whenever the map gains a node or a
+    traversable direction, or loses one: the closed loop of a robot that keeps its map
+    up to date while it acts. Returns ``success``, ``steps`` and ``blocked`` (moves whose
+    reading changed by less than ``model.stall`` times the input's mean change).
+    """
+    env = MazeEnv(maze, max_step=step_length)
+    obs, _ = env.reset(options={"position": tuple(start)})
+    m = model.motors_.shape[2]
+    model.partial_fit(obs[None], np.zeros((1, m)), np.ones(1, dtype=bool))
+    signature: tuple[int, int] | None = None
+    blocked = 0
+    graph = field = None
+    for step in range(max_steps + 1):
+        now = (model.n_nodes_, int(np.count_nonzero(model.experience_ > 0)))
+        if now != signature:
+            signature, graph = now, model.graph()
+            field = goal_field(graph, goal)
+        assert graph is not None and field is not None
+        node = graph.nearest(obs)
+        if node == goal:
+            return {"success": True, "steps": step, "blocked": blocked}
+        if step == max_steps or not field.activation[node] > 0:
+            break
+        motor = control_motor(graph, field.activation, node, mode)
+        before = obs
+        obs, *_ = env.step(motor)
+        change = float(np.linalg.norm(obs - before))
+        blocked += change < float(model.stall) * model.input_change_
+        model.partial_fit(obs[None], motor[None])
+    return {"success": False, "steps": step, "blocked": blocked}
+
+
+def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
+               steps: int = 100_000, further: Sequence[int] = FURTHER,
+               learner: dict[str, Any] | None = None, step_length: float = STEP_LENGTH,
+               drive: bool = True) -> list[dict[str, Any]]:
+    """Learn ``steps`` readings, change the maze, keep exploring; score after each of
+    ``further`` further steps (x,y sensors).
+
+    Scores are on the original maze's nine locations, counting only the pairs still
+    reachable in the changed maze. With ``drive``, each pair whose plan (on the map learned
+    before the change) crossed what is gone is then driven with :func:`drive_learning` on a
+    copy of the map at 0 further steps, and the row ``further = "driven"`` records how many
+    reached their goal, and how many of their plans from the start still cross afterwards.
+
+    Returns
+    -------
+    list of dict
+        One row per entry of ``further`` (and the driven row): layout, change, seed,
+        ``further``, ``success``, ``pairs``, nodes, edges.
+    """
+    if change not in CHANGES:
+        raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
+    maze = _as_maze(layout)
+    locations = maze.evaluation_locations()
+    if change == "close":
+        gone = busiest_passage(maze, locations)
+        changed = maze.changed(close=gone)
+    else:
+        pair = busiest_pair(maze, locations)
+        gone = list(maze.pairs[pair])
+        changed = maze.changed(remove_pairs=[pair])
+    limit = step_limit(step_length)
+    traj = explore(maze, steps, step_length=step_length, seed=seed)
+    model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets)
+    base = {"layout": maze.name, "change": change, "gone": [list(b) for b in gone],
+            "seed": seed, "steps": steps}
+
+    def score(m: TGNG, where: Maze) -> dict[str, Any]:
+        s = score_map(m.graph(), where, locations=locations, max_steps=limit,
+                      max_step=step_length, n_edges=m.n_edges_, seed=seed)
+        return {"success": s.success, "pairs": s.pairs, "nodes": s.nodes, "edges": s.edges}
+
+    rows = [{**base, "further": "before", **score(model, maze)}]
+    if drive:
+        rows.append({**base, "further": "driven",
+                     **_drive_crossing(model, maze, changed, locations, gone, limit,
+                                       step_length)})
+    last = traj.positions[-1]
+    start = last if changed.grid[changed.block_of(*last)] == FREE else None
+    more = explore(changed, max(further) + 1, step_length=step_length,
+                   seed=np.random.default_rng([seed, 1]), start=start)
+    done = 0
+    for k in sorted(further):
+        model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],
+                          more.resets[done:k + 1])
+        done = k + 1
+        rows.append({**base, "further": k, **score(model, changed)})
+    return rows
+
+
+def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
+                    gone: list[tuple[int, int]], limit: int,
+                    step_length: float) -> dict[str, Any]:
+    """Drive (learning) each pair whose plan crossed what is gone; count successes and the
+    plans from the pair's start that still cross afterwards."""
+    graph = model.graph()
+    readings = [MazeEnv(maze).observe(loc) for loc in locations]
+    nodes = [graph.nearest(r) for r in readings]
+    reachable = changed.components()
+    state = model.get_state()
+    tried = reached = still = 0
+    for s, start in enumerate(nodes):
+        for g, goal in enumerate(nodes):
+            if s == g or reachable[changed.block_of(*locations[s])] != reachable[
+                    changed.block_of(*locations[g])]:
+                continue
+            try:
+                path = plan(graph, start, goal).nodes
+            except NoPath:
+                continue
+            if not crosses(graph, path, maze, gone):
+                continue
+            tried += 1
+            copy = TGNG.from_state(state)
+            run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
+                                 step_length=step_length)
+            reached += run["success"]
+            after = copy.graph()
+            try:
+                again = plan(after, after.nearest(readings[s]), goal).nodes
+                still += crosses(after, again, maze, gone)
+            except NoPath:
+                pass
+    return {"success": reached, "pairs": tried, "still_crossing": still,
+            "nodes": graph.n_nodes, "edges": model.n_edges_}
+
+
+def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
+                learner: dict[str, Any] | None = None, steps: int = 100_000,
+                further: Sequence[int] = FURTHER) -> list[dict[str, Any]]:
+    """:func:`run_change` for every layout, seed and change it allows (a passage closes on
+    every layout; a teleporter pair goes where there is one), ``jobs`` in parallel."""
+    tasks = []
+    for layout in layouts:
+        maze = _as_maze(layout)
+        for change in CHANGES:
+            if change == "teleporter" and not maze.pairs:
+                continue
+            tasks += [(layout, change, seed) for seed in range(seeds)]
+
+    def one(task: tuple[str, str, int]) -> list[dict[str, Any]]:
+        layout, change, seed = task
+        return run_change(layout, seed=seed, change=change, steps=steps, further=further,
+                          learner=learner)
+
+    if jobs <= 1:
+        return [row for task in tasks for row in one(task)]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(jobs) as pool:
+        futures = [pool.submit(run_change, layout, seed=seed, change=change, steps=steps,
+                               further=further, learner=learner)
+                   for layout, change, seed in tasks]
+        return [row for f in futures for row in f.result()]
+
+
+def format_changes(rows: Sequence[dict[str, Any]]) -> str:
+    """A table: per layout and change, the mean success over seeds (out of the reachable
+    pairs) before, at each number of further steps, and of the driven pairs."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["layout"], row["change"]), []).append(row)
+    columns = ["before", *sorted({r["further"] for r in rows if isinstance(r["further"], int)})]
+    head = ["layout", "change", *[str(c) for c in columns], "driven", "still crossing"]
+    lines = [head]
+    for (layout, change), group in groups.items():
+        cells = [layout, change]
+        for c in columns:
+            sel = [r for r in group if r["further"] == c]
+            cells.append(f"{np.mean([r['success'] for r in sel]):.1f}/"
+                         f"{np.mean([r['pairs'] for r in sel]):.0f}")
+        driven = [r for r in group if r["further"] == "driven"]
+        cells.append(f"{sum(r['success'] for r in driven)}/{sum(r['pairs'] for r in driven)}")
+        cells.append(str(sum(r["still_crossing"] for r in driven)))
+        lines.append(cells)
+    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True))
+                     for line in lines)
