@@ -615,6 +615,29 @@ def cmd_change(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sensitivity(args: argparse.Namespace) -> int:
+    """``tgng experiment sensitivity``: one-parameter sweeps and the paper's "slightly better"
+    claims as paired tests (tgng.sensitivity)."""
+    from tgng import sensitivity
+
+    t0 = time.perf_counter()
+    blocks = sensitivity.BLOCKS * args.scale
+    rows = [row for name in sensitivity.SWEEPS
+            for row in sensitivity.run_sweep(name, seeds=args.seeds, jobs=args.jobs,
+                                             learner=dict(args.set), blocks=blocks)]
+    comparisons = ([] if args.scale != 1.0 else
+                   [sensitivity.run_comparison(i, seeds=args.seeds, jobs=args.jobs)
+                    for i in range(len(sensitivity.COMPARISONS))])
+    os.makedirs(args.out, exist_ok=True)
+    base = os.path.join(args.out, "sensitivity")
+    with open(base + ".json", "w") as fh:
+        json.dump({"command": " ".join(sys.argv), "seconds": time.perf_counter() - t0,
+                   "sweeps": rows, "comparisons": comparisons}, fh, indent=1, default=str)
+    print(sensitivity.format_sweeps(rows, comparisons))
+    print(f"wrote {base}.json")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``tgng experiment NAME``: run one experiment (or ``all``) and write its files."""
     if args.name == "robustness":
@@ -623,6 +646,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return cmd_baselines(args)
     if args.name == "change":
         return cmd_change(args)
+    if args.name == "sensitivity":
+        return cmd_sensitivity(args)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     cache = _Cache(os.path.join(args.out, "cache") if args.resume else None)
     t0 = time.perf_counter()
@@ -660,8 +685,10 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
                     + "\n  baselines   TGNG against GNG, TGNG with sensory edges and a grid "
                       "map (docs/baselines.md)"
                     + "\n  change      a world that changes: a passage closes or a teleporter "
-                      "goes after 100,000 steps (docs/robustness.md)")
-    extra = ["all", "robustness", "baselines", "change"]
+                      "goes after 100,000 steps (docs/robustness.md)"
+                    + "\n  sensitivity one-parameter sweeps with 95% CIs and paired tests "
+                      "(docs/robustness.md; the paired comparisons only at --scale 1)")
+    extra = ["all", "robustness", "baselines", "change", "sensitivity"]
     p.add_argument("name", choices=[*names, *extra], metavar="NAME",
                    help="one of: " + ", ".join([*names, *extra]))
     p.add_argument("--seeds", type=_positive_int, default=10,

@@ -32,7 +32,7 @@ from tgng.world.env import STEP_LENGTH
 from tgng.world.generate import STYLES
 
 __all__ = ["BLOCKS", "Case", "CASES", "training_layouts", "held_out_layouts", "training_case",
-           "run_case", "summarize", "run_protocol", "format_report"]
+           "run_case", "ci95", "summarize", "run_protocol", "format_report"]
 
 #: Distance travelled while learning, in blocks (100,000 steps at the default step of 0.5).
 BLOCKS = 50_000
@@ -135,7 +135,7 @@ def run_case(case: Case, *, seeds: int = 10, jobs: int = 1, learner: dict[str, A
     return rows
 
 
-def _ci95(values: Sequence[float]) -> tuple[float, float]:
+def ci95(values: Sequence[float]) -> tuple[float, float]:
     """The 95% confidence interval of the mean (t distribution), or (mean, mean) for one."""
     v = np.asarray(values, dtype=float)
     m = float(v.mean())
@@ -155,7 +155,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         means = {lay: float(np.mean([r["success"] for r in mine if r["layout"] == lay]))
                  for lay in layouts}
         worst = min(means, key=lambda k: means[k])
-        lo, hi = _ci95(list(means.values()))
+        lo, hi = ci95(list(means.values()))
         out[f"{step_length:g}"] = {
             "success": float(np.mean(list(means.values()))),
             "ci95": (lo, hi),
