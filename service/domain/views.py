@@ -135,6 +135,9 @@ class ViewCache:
         self._views: dict[int, MapView] = {}
         self._lock = threading.Lock()
         self._build_locks: dict[int, threading.Lock] = {}
+        # The state of the version this process committed last, per map, until a view of it is
+        # built (see publish).
+        self._pending: dict[int, tuple[int, TGNGState]] = {}
 
     def _install(self, view: MapView) -> MapView:
         """Keep ``view`` unless a newer one is already there; return the one kept."""
@@ -146,13 +149,19 @@ class ViewCache:
             return view
 
     def publish(self, map_id: int, version: int, state: TGNGState) -> None:
-        """Install the view of a version this process just committed."""
-        self._install(build_view(map_id, version, state, self._cache_size))
+        """Keep the state of a version this process just committed: its view is built from it
+        when a reader first asks, not here (a stream of ingests builds no view it never needs,
+        and a view costs far more than the ingest of a batch on a large map)."""
+        with self._lock:
+            held = self._pending.get(map_id)
+            if held is None or held[0] < version:
+                self._pending[map_id] = (version, state)
 
     def evict(self, map_id: int) -> None:
         """Forget a (deleted) map."""
         with self._lock:
             self._views.pop(map_id, None)
+            self._pending.pop(map_id, None)
 
     async def io(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run a quick database call inline (SQLite) or in the threadpool (PostgreSQL)."""
@@ -181,9 +190,14 @@ class ViewCache:
                 view = self._views.get(map_id)
             if view is not None and view.version >= version:
                 return view
-            return self._install(self._load(map_id))
+            return self._install(self._load(map_id, version))
 
-    def _load(self, map_id: int) -> MapView:
-        """Build a view from the rows of one consistent read."""
+    def _load(self, map_id: int, version: int = 0) -> MapView:
+        """Build a view of at least ``version``: from the state this process published, if it
+        is that new, else from the rows of one consistent read."""
+        with self._lock:  # the view replaces it, or it is older than the database's version
+            pending = self._pending.pop(map_id, None)
+        if pending is not None and pending[0] >= version:
+            return build_view(map_id, pending[0], pending[1], self._cache_size)
         row, state = store.read_map_state(self._factory, map_id)
         return build_view(map_id, row.version, state, self._cache_size)

@@ -102,9 +102,30 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
             f"graph.learner: previous_input holds a value beyond {MAX_VALUE:g} in magnitude"
         )
     check_degree(state, max_degree)
-    if data.get(EDGES_KEY) != to_node_link(name, state)[EDGES_KEY]:
+    if not _edges_agree(data.get(EDGES_KEY), state):
         raise InvalidSnapshot(f"'{EDGES_KEY}' disagree with the learner state in graph.learner")
     return name, state
+
+
+_EDGE_ITEM_KEYS = ("source", "target", "motor", "experience")
+
+
+def _edges_agree(given: Any, state: TGNGState) -> bool:
+    """Whether a snapshot's edge list equals (by ``==``) the one :func:`to_node_link` makes of
+    ``state``, compared as tuples rather than by building the networkx graph (a tenth of the
+    time on a large map)."""
+    sg = SensorimotorGraph.from_state(state)
+    if not isinstance(given, list) or len(given) != len(sg.indices):
+        return False
+    try:  # only objects have these keys; with all four, a total of 4 per item means no other
+        rows = [(e["source"], e["target"], e["motor"], e["experience"]) for e in given]
+    except (KeyError, TypeError, IndexError):
+        return False
+    if sum(map(len, given)) != len(_EDGE_ITEM_KEYS) * len(given):
+        return False
+    expected = zip(sg.sources.tolist(), sg.indices.tolist(), sg.motor.tolist(),
+                   sg.experience.tolist(), strict=True)
+    return rows == list(expected)
 
 
 #: Rows (nodes or edges) serialised per piece of a streamed export.
