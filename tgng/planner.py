@@ -24,11 +24,14 @@ from __future__ import annotations
 import heapq
 import math
 import re
+import threading
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from itertools import count
 
+import numba
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -228,12 +231,119 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
         keep = factor > 0
         # Reversed graph: an edge j <- i of weight -log gamma_ij, > 0 since gamma_ij < 1
         # (scipy would read an explicit 0 as "no edge").
-        rev = csr_matrix((-np.log(factor[keep]), (graph.indices[keep], graph.sources[keep])),
-                         shape=(graph.n_nodes, graph.n_nodes))
-        dist = dijkstra(rev, directed=True, indices=[goal])[0]
+        weight = -np.log(factor[keep])
+        if len(weight) and (weight == weight[0]).all():
+            indptr, indices, _ = _reversed_structure(graph, keep)
+            dist = _uniform_distances(indptr, indices, goal, float(weight[0]))
+        else:
+            dist = dijkstra(_reversed_csr(graph, keep, weight), directed=True, indices=[goal])[0]
         activation: np.ndarray = np.exp(-dist)
         return activation
     return _activation_with_effort(graph, goal, factor, cost)
+
+
+@dataclass(frozen=True)
+class _Reversed:
+    """A graph's out-edges in the order of its reversed CSR matrix (by target, then source),
+    with that matrix's row pointers and column indices when every edge is kept."""
+
+    order: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+
+
+# Computed once per graph (a sort of every edge), not once per goal.
+_REVERSED: weakref.WeakKeyDictionary[SensorimotorGraph, _Reversed] = weakref.WeakKeyDictionary()
+_REVERSED_LOCK = threading.Lock()
+
+
+def _reversed(graph: SensorimotorGraph) -> _Reversed:
+    with _REVERSED_LOCK:
+        found = _REVERSED.get(graph)
+    if found is None:
+        order = np.lexsort((graph.sources, graph.indices))
+        indptr = np.zeros(graph.n_nodes + 1, dtype=np.int32)
+        np.cumsum(np.bincount(graph.indices, minlength=graph.n_nodes), out=indptr[1:])
+        found = _Reversed(order, indptr, graph.sources[order].astype(np.int32))
+        with _REVERSED_LOCK:
+            _REVERSED[graph] = found
+    return found
+
+
+def _reversed_structure(graph: SensorimotorGraph,
+                        keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row pointers and column indices of the reversed graph of the kept out-edges (j <- i
+    for i -> j; rows by target, columns by source), and the kept edges in that order."""
+    rev = _reversed(graph)
+    if keep.all():
+        return rev.indptr, rev.indices, rev.order
+    pos = rev.order[keep[rev.order]]
+    indptr = np.zeros(graph.n_nodes + 1, dtype=np.int32)
+    np.cumsum(np.bincount(graph.indices[pos], minlength=graph.n_nodes), out=indptr[1:])
+    return indptr, graph.sources[pos].astype(np.int32), pos
+
+
+def _reversed_csr(graph: SensorimotorGraph, keep: np.ndarray, weight: np.ndarray) -> csr_matrix:
+    """The reversed graph with ``weight`` on each kept out-edge: the same matrix, entry for
+    entry, as ``csr_matrix((weight, (graph.indices[keep], graph.sources[keep])))``, from the
+    graph's cached order instead of a sort per call."""
+    indptr, indices, pos = _reversed_structure(graph, keep)
+    # weight holds the kept edges in edge order: edge e is at the count of kept edges before it
+    data = weight[pos] if len(pos) == len(keep) else weight[(np.cumsum(keep) - 1)[pos]]
+    return csr_matrix((data, indices, indptr), shape=(graph.n_nodes, graph.n_nodes))
+
+
+def _uniform_distances(indptr: np.ndarray, indices: np.ndarray, goal: int,
+                       weight: float) -> np.ndarray:
+    """Dijkstra's distances to ``goal`` in a CSR graph whose every edge weighs ``weight``,
+    bit for bit.
+
+    With one weight the shortest paths are the fewest hops, and Dijkstra's distance of a
+    node h hops away is the sum ``((w + w) + w) + ...`` of h weights, left to right: a
+    breadth-first search and a table of those sums give every distance exactly.
+    """
+    hops = np.full(len(indptr) - 1, -1, dtype=np.int64)
+    _breadth_first_hops(indptr, indices, goal, hops)
+    sums = np.zeros(int(hops.max()) + 1)
+    for h in range(1, len(sums)):
+        sums[h] = sums[h - 1] + weight
+    dist: np.ndarray = np.full(len(hops), np.inf)
+    reached = hops >= 0
+    dist[reached] = sums[hops[reached]]
+    return dist
+
+
+@numba.njit(cache=True)
+def _first_best_edges(indptr, score, out):  # type: ignore[no-untyped-def]
+    """``out[i]``: the first of node i's out-edges with the highest ``score`` (-1 if it has
+    none): what a stable sort by source, then by score descending, puts first."""
+    for i in range(indptr.shape[0] - 1):
+        best_e = -1
+        best = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            if best_e < 0 or score[e] > best:
+                best = score[e]
+                best_e = e
+        out[i] = best_e
+
+
+@numba.njit(cache=True)
+def _breadth_first_hops(indptr, indices, source, hops):  # type: ignore[no-untyped-def]
+    """``hops[v]``: the fewest edges from ``source`` to v in a CSR graph (left -1 where
+    unreachable; ``hops`` comes filled with -1)."""
+    queue = np.empty(hops.shape[0], dtype=np.int64)
+    hops[source] = 0
+    queue[0] = source
+    head, tail = 0, 1
+    while head < tail:
+        u = queue[head]
+        head += 1
+        for k in range(indptr[u], indptr[u + 1]):
+            v = indices[k]
+            if hops[v] < 0:
+                hops[v] = hops[u] + 1
+                queue[tail] = v
+                tail += 1
 
 
 def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndarray,
@@ -402,12 +512,10 @@ def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | N
     cost = _effort_costs(graph, constraints)
     # the term of eq. 3 each out-edge offers its source: gamma_ij a_j - e ||mv_ij||
     score = factor * a[graph.indices] - (0.0 if cost is None else cost)
-    # Sorting by source, then by score descending (stably, so the first edge wins a
-    # tie) puts each node's best out-edge at the start of its CSR segment.
-    order = np.lexsort((-score, graph.sources))
-    next_edge = np.full(graph.n_nodes, -1, dtype=np.int64)
-    has_edges = np.diff(graph.indptr) > 0
-    next_edge[has_edges] = order[graph.indptr[:-1][has_edges]]
+    # Each node's best out-edge: the first of its CSR segment with the segment's highest
+    # score (what a stable sort by source, then by score descending, puts first).
+    next_edge = np.empty(graph.n_nodes, dtype=np.int64)
+    _first_best_edges(graph.indptr, score, next_edge)
     next_edge[~(a > 0)] = -1
     next_edge[goal] = -1
     next_node = np.full(graph.n_nodes, -1, dtype=np.int64)
