@@ -375,6 +375,224 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(**kwargs: Any) -> Any:
+    """A tqdm progress bar on stderr, shown only when stderr is a terminal (``disable=None``):
+    a pipe, a log file or CI gets none."""
+    from tqdm import tqdm
+
+    return tqdm(disable=None, file=sys.stderr, dynamic_ncols=True, **kwargs)
+
+
+def _learn_with_progress(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``tgng render --explore``: explore and learn as ``tgng evaluate`` does.
+
+    Returns the learned state and the trajectory.
+    """
+    from tgng.world import explore
+
+    options: dict[str, Any] = {
+        "theta": DEFAULT_THETA[args.sensor] if args.theta is None else args.theta}
+    check_learner({"learner": options})
+    traj = explore(args.explore, args.steps, sensor=args.sensor, seed=args.seed)
+    model = TGNG(**options)
+    chunk = 10_000  # learning in batches gives the identical map (TGNG.partial_fit)
+    with _progress(total=args.steps, unit="step", unit_scale=True, desc="learning") as bar:
+        for lo in range(0, args.steps, chunk):
+            hi = min(lo + chunk, args.steps)
+            model.partial_fit(traj.sensors[lo:hi], traj.motors[lo:hi], traj.resets[lo:hi])
+            bar.update(hi - lo)
+    return model.get_state(), traj
+
+
+def _fetch_map(url: str, map_id: int, key: str | None) -> Any:
+    """The JSON snapshot of a map of a running service (``GET /v1/maps/{id}/snapshot``)."""
+    import urllib.error
+    import urllib.request
+
+    request = urllib.request.Request(f"{url}/v1/maps/{map_id}/snapshot")
+    if key:
+        request.add_header("Authorization", f"Bearer {key}")
+    try:
+        with urllib.request.urlopen(request, timeout=300) as response:
+            return json.load(response)
+    except urllib.error.HTTPError as exc:
+        try:
+            problem = json.load(exc)
+            reason = f"{problem.get('code', '')}: {problem.get('detail', '')}"
+        except (ValueError, AttributeError):
+            reason = exc.reason
+        raise CLIError(f"{url}: GET /v1/maps/{map_id}/snapshot: {exc.code} {reason}") from exc
+    except (urllib.error.URLError, OSError) as exc:
+        why = exc.reason if isinstance(exc, urllib.error.URLError) else exc.strerror
+        raise CLIError(f"no service answers at {url} ({why}): start one with "
+                       "`tgng serve` or check --url") from exc
+    except ValueError as exc:
+        raise CLIError(f"{url}: the snapshot is not JSON; is it a tgng service?") from exc
+
+
+def _place(graph: Any, text: str, what: str) -> int:
+    """A node id (an integer) or the node nearest a reading (numbers joined by commas)."""
+    if text.strip().isdigit():
+        node = int(text)
+        if node >= graph.n_nodes:
+            raise CLIError(f"--{what} node {node} is not in the map (0..{graph.n_nodes - 1})", 2)
+        return node
+    try:
+        reading = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise CLIError(f"--{what}: a node id or a reading such as 1.5,19.5, got {text!r}",
+                       2) from None
+    if len(reading) != graph.nodes.shape[1]:
+        raise CLIError(f"--{what} has {len(reading)} values, the map's readings "
+                       f"{graph.nodes.shape[1]}", 2)
+    return int(graph.nearest(reading))
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """``tgng render``: draw a map (from a file, a service or a fresh exploration) as SVG/PNG."""
+    from tgng import render
+    from tgng.exceptions import InvalidState
+    from tgng.graph import SensorimotorGraph
+    from tgng.planner import goal_field, plan
+
+    out = args.output
+    kind = os.path.splitext(out)[1].lower()
+    if kind not in (".svg", ".png"):
+        raise CLIError(f"--output {out}: the name must end in .svg or .png", 2)
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise CLIError(f"cannot write --output {out}: no folder {folder}", 2)
+    sources = [args.map is not None, args.map_id is not None, args.explore is not None]
+    if sum(sources) != 1:
+        raise CLIError("give exactly one map: a file, --map-id (of the service at --url) or "
+                       "--explore LAYOUT", 2)
+    name, traj = None, None
+    if args.explore is not None:
+        state, traj = _learn_with_progress(args)
+        name = f"{args.explore}, {args.sensor} sensor, {args.steps:,} steps, seed {args.seed}"
+    else:
+        if args.map is not None:
+            try:
+                with open(args.map) as fh:
+                    data = json.load(fh)
+            except OSError as exc:
+                raise CLIError(f"cannot read {args.map}: {exc.strerror}") from exc
+            except ValueError as exc:
+                raise CLIError(f"{args.map} is not JSON: {exc}") from exc
+        else:
+            data = _fetch_map(args.url, args.map_id, args.key or os.environ.get("TGNG_API_KEY"))
+        try:
+            name, state = render.state_from_json(data)
+        except InvalidState as exc:
+            raise CLIError(f"not a map (a TGNGState or a service snapshot): {exc}") from exc
+    if args.save_map:
+        with open(args.save_map, "w") as fh:
+            json.dump(state.to_json(), fh)
+    graph = SensorimotorGraph.from_state(state)
+    layout = args.layout if args.layout is not None else args.explore
+    options: dict[str, Any] = {"maze": layout, "size": args.size}
+    if traj is not None and graph.nodes.shape[1] != 2:
+        positions = render.positions_from_stream(graph.nodes, traj.sensors, traj.positions)
+        options["embedding"] = render.embed(graph, positions=positions)
+    constraints = Constraints(dict(args.penalty), frozenset(args.avoid_node), args.effort)
+    heading = name or "learned map"
+    if args.start is not None and args.goal is None:
+        raise CLIError("--start needs a --goal", 2)
+    if args.value and args.goal is None:
+        raise CLIError("--value activation needs a --goal", 2)
+    if graph.n_nodes == 0 and args.goal is not None:
+        raise CLIError("the map has no nodes yet: nothing to plan on")
+    if args.goal is not None:
+        goal = _place(graph, args.goal, "goal")
+        bad = [n for n in args.avoid_node if n >= graph.n_nodes]
+        if bad:
+            raise CLIError(f"--avoid-node {bad[0]} is not in the map", 2)
+        field = goal_field(graph, goal, constraints, gamma=args.gamma)
+        if args.value:
+            options |= {"values": field.activation, "value_label": "goal activation",
+                        "value_scale": "log", "goal": goal}
+        if args.start is not None:
+            p = plan(graph, _place(graph, args.start, "start"), goal, constraints,
+                     gamma=args.gamma, field=field)
+            options["plan"] = p
+            penalties = ", ".join(f"{k}={v:g}" for k, v in args.penalty)
+            heading += (f" — plan cost {p.cost:.2f}, length {p.length:.1f}"
+                        + (f" ({penalties})" if penalties else ""))
+    options["title"] = args.title or heading
+    try:
+        if kind == ".svg":
+            with open(out, "w") as fh:
+                fh.write(render.render_svg(graph, **options))
+        else:
+            png = render.render_png(graph, scale=args.scale, **options)
+            with open(out, "wb") as fh:
+                fh.write(png)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CLIError(str(exc), 2) from exc
+    except RuntimeError as exc:  # no matplotlib for a PNG
+        raise CLIError(str(exc)) from exc
+    print(f"wrote {out} ({graph.n_nodes:,} nodes)")
+    return 0
+
+
+def add_render_parser(sub: Any) -> None:
+    """Register ``tgng render``."""
+    p = sub.add_parser(
+        "render", help="draw a learned map as SVG or PNG, over its maze, with a plan",
+        description="Draw a learned map (see tgng.render): nodes, edges (an arrow where only "
+                    "one direction was experienced, width by experience), optionally the walls "
+                    "and teleporters of a layout, a plan from --start to --goal under direction "
+                    "penalties, or the goal activation as node colour; a legend and a scale. "
+                    "The map is a JSON file (TGNGState.to_json(), or the service's snapshot), a "
+                    "map of a running service (--map-id, --url, --key), or learned now "
+                    "(--explore LAYOUT). PNG needs matplotlib (pip install 'tgng[plot]').")
+    p.add_argument("map", nargs="?", default=None, metavar="MAP.json",
+                   help="a map file: TGNGState.to_json() or GET /v1/maps/{id}/snapshot")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="the picture to write, OUT.svg or OUT.png")
+    src = p.add_argument_group("a map of a running service")
+    src.add_argument("--url", default="http://127.0.0.1:8000",
+                     help="service URL (default: http://127.0.0.1:8000)")
+    src.add_argument("--map-id", type=_positive_int, default=None, help="the map's id")
+    src.add_argument("--key", default=None,
+                     help="API key (default: $TGNG_API_KEY; none while the service has none)")
+    new = p.add_argument_group("a map learned now")
+    new.add_argument("--explore", type=maze, default=None, metavar="LAYOUT",
+                     help="explore this layout at random and learn a map, as tgng evaluate "
+                          "does (the layout is then drawn too)")
+    new.add_argument("--steps", type=_positive_int, default=300_000,
+                     help="exploration steps (default: 300000)")
+    new.add_argument("--seed", type=integer(0), default=0, help="exploration seed (default: 0)")
+    new.add_argument("--sensor", choices=SENSORS, default="xy", help="default: xy")
+    new.add_argument("--theta", type=theta, default=None,
+                     help="insertion threshold (default: 0.4 for xy, 5 for distance)")
+    new.add_argument("--save-map", metavar="FILE", default=None,
+                     help="also write the map as JSON (TGNGState.to_json())")
+    q = p.add_argument_group("what to draw")
+    q.add_argument("--layout", type=maze, default=None,
+                   help=f"a layout to draw under a map of 2-D prototypes: {', '.join(LAYOUTS)}, "
+                        "generated:STYLE:SEED or a file (default: the --explore layout)")
+    q.add_argument("--start", default=None,
+                   help="the plan's start: a node id, or a reading such as 1.5,19.5")
+    q.add_argument("--goal", default=None, help="the plan's goal, as --start")
+    q.add_argument("--penalty", type=_penalty, action="append", default=[], metavar="DIR=P",
+                   help="direction penalty of the plan, e.g. +x=0.5 (repeatable)")
+    q.add_argument("--avoid-node", type=integer(0), action="append", default=[], metavar="N",
+                   help="a node the plan may not enter (repeatable)")
+    q.add_argument("--effort", type=number(0, low_closed=True), default=0.0,
+                   help="effort per unit of motor norm (default: 0)")
+    q.add_argument("--gamma", type=number(0, 1), default=GAMMA,
+                   help=f"propagation factor gamma (default: {GAMMA})")
+    q.add_argument("--value", choices=("activation",), default=None,
+                   help="colour nodes by the goal activation (needs --goal)")
+    q.add_argument("--title", default=None, help="the heading (default: the map and its plan)")
+    q.add_argument("--size", type=integer(100, 4000), default=640,
+                   help="pixels of the map's longer side (default: 640)")
+    q.add_argument("--scale", type=number(0, 10), default=2.0,
+                   help="PNG pixels per picture pixel (default: 2)")
+    p.set_defaults(func=cmd_render)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``tgng`` command.
 
@@ -406,6 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_learning_arguments(ev)
     ev.set_defaults(func=cmd_evaluate)
     add_experiment_parser(sub)
+    add_render_parser(sub)
     for name in SERVICE_COMMANDS:  # in this order, whatever order the metadata lists them in
         for ep in entry_points(group="tgng.commands", name=name):
             ep.load()(sub)

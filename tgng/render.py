@@ -32,9 +32,11 @@ Where nodes are drawn (the 2-D embedding)
   reading (section II-B), so this is where it was made, up to how far it moved since.
   Neither :class:`tgng.state.TGNGState` nor the service stores positions (a map keeps
   prototypes only), so this needs the stream itself.
-- Otherwise nodes are placed by networkx's ``spring_layout`` with a fixed seed over the
-  undirected traversable graph (kind ``"spring"``): the same map gives the same picture, but
-  distances in it carry no unit, so no scale bar and no walls are drawn (the picture says so).
+- Otherwise nodes are placed by a networkx layout of the undirected traversable graph: up to
+  :data:`SPRING_MAX_NODES` nodes ``spring_layout`` with a fixed seed (kind ``"spring"``),
+  beyond ``spectral_layout`` (kind ``"spectral"``, deterministic; networkx's spring layout is
+  too slow there). The same map gives the same picture, but distances in it carry no unit,
+  so no scale bar and no walls are drawn (the picture says so).
 
 A map without nodes gives a picture that says it is empty (with the walls, if a maze is
 given): never a blank one.
@@ -61,6 +63,7 @@ from tgng.world.maze import TELEPORTER, WALL, Maze
 __all__ = [
     "EMBEDDINGS",
     "SPRING_SEED",
+    "SPRING_MAX_NODES",
     "Embedding",
     "Drawing",
     "embed",
@@ -74,9 +77,13 @@ __all__ = [
 ]
 
 #: Kinds of 2-D embedding, in the order :func:`embed` prefers them.
-EMBEDDINGS = ("prototypes", "stream", "spring")
+EMBEDDINGS = ("prototypes", "stream", "spring", "spectral")
 #: The seed of the spring layout of maps without 2-D prototypes.
 SPRING_SEED = 0
+#: The most nodes laid out by ``spring_layout``; beyond, ``spectral_layout``. networkx's
+#: spring layout switches to a sparse solver from 500 nodes that took 20 s and more for 1,000
+#: nodes here, while its spectral layout (one sparse eigensolve) takes about 0.5 s for 3,000.
+SPRING_MAX_NODES = 400
 
 _SVG_NS = "http://www.w3.org/2000/svg"
 _LEGEND_WIDTH = 190
@@ -104,7 +111,7 @@ class Embedding:
     ----------
     positions : ndarray of float64, shape (N, 2)
         One 2-D point per node (``x`` right, ``y`` up).
-    kind : {"prototypes", "stream", "spring"}
+    kind : {"prototypes", "stream", "spring", "spectral"}
         How they were found (see the module docstring).
     """
 
@@ -113,8 +120,8 @@ class Embedding:
 
     @property
     def metric(self) -> bool:
-        """Whether distances in the embedding have a unit (all kinds but ``"spring"``)."""
-        return self.kind != "spring"
+        """Whether distances in the embedding have a unit (``"prototypes"``, ``"stream"``)."""
+        return self.kind in ("prototypes", "stream")
 
 
 def _as_graph(map_: TGNGState | SensorimotorGraph) -> SensorimotorGraph:
@@ -181,6 +188,12 @@ def embed(map_: TGNGState | SensorimotorGraph, *, positions: ArrayLike | None = 
     seed : int
         Seed of the spring layout.
 
+    Examples
+    --------
+    >>> from tgng.state import TGNGState
+    >>> embed(TGNGState.empty(8, 2, {})).kind
+    'spring'
+
     Raises
     ------
     ValueError
@@ -203,8 +216,11 @@ def embed(map_: TGNGState | SensorimotorGraph, *, positions: ArrayLike | None = 
     g: nx.Graph[int] = nx.Graph()
     g.add_nodes_from(range(n))
     g.add_edges_from(zip(graph.sources.tolist(), graph.indices.tolist(), strict=True))
-    layout = nx.spring_layout(g, seed=seed)
-    return Embedding(np.array([layout[i] for i in range(n)], dtype=np.float64), "spring")
+    if n <= SPRING_MAX_NODES:
+        layout, kind = nx.spring_layout(g, seed=seed), "spring"
+    else:
+        layout, kind = nx.spectral_layout(g), "spectral"
+    return Embedding(np.array([layout[i] for i in range(n)], dtype=np.float64), kind)
 
 
 # ---------------------------------------------------------------------------- drawing
@@ -488,7 +504,8 @@ def draw(map_: TGNGState | SensorimotorGraph, *, maze: Maze | str | Path | None 
     d.texts.append((_SIDE, 20, heading, 15, "start", _INK, "bold"))
     where = {"prototypes": "nodes at their prototypes",
              "stream": "nodes where the stream read them",
-             "spring": f"nodes by networkx spring_layout (seed {SPRING_SEED}); not to scale"}
+             "spring": f"nodes by networkx spring_layout (seed {SPRING_SEED}); not to scale",
+             "spectral": "nodes by networkx spectral_layout; not to scale"}
     sub = where[emb.kind]
     if maze is not None:
         sub += (f", over layout {maze.name}" if walls_drawn
