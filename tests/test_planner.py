@@ -235,3 +235,154 @@ def test_plan_realises_the_start_activation():
             p = plan(g, start, 5, field=field)
             assert p.nodes[-1] == 5 and len(set(p.nodes)) == len(p.nodes)
             assert 0.9 ** p.hops == pytest.approx(p.activation)
+
+
+# ---------------------------------------------------------------- many plans at once
+from tgng.planner import (  # noqa: E402
+    field_paths,
+    goal_fields,
+    plan_lower_bounds,
+    reachable_within,
+)
+
+# 0 -> 1 -> 3 (norms 1 and 1) and 0 -> 2 -> 3 (norms 2 and 2): two hops either way, so the
+# plan takes node 0's first edge (to 1); 3 -> 4 is a dead end's way in, 4 reaches nothing.
+DIAMOND = [(0, 1, [1.0, 0.0]), (0, 2, [0.0, 2.0]), (1, 3, [0.0, 1.0]), (2, 3, [2.0, 0.0]),
+           (3, 4, [0.5, 0.0])]
+
+CONSTRAINTS = [
+    (None, 0.9),
+    (Constraints({"+x": 0.5, "-1": 0.2}), 0.8),
+    (Constraints(effort=0.01), 0.9),
+    (Constraints(avoid_nodes={3, 10, 50}), 0.95),
+]
+
+
+@pytest.fixture(scope="module")
+def small_map():
+    tr = explore("teleport", 600, seed=3)
+    return TGNG().partial_fit(tr.sensors, tr.motors, resets=tr.resets).graph()
+
+
+def _plans_from(g, start, constraints, gamma):
+    """plan()'s (cost, length, hops) from ``start`` to every node it reaches."""
+    out = {}
+    for v in range(g.n_nodes):
+        try:
+            p = plan(g, start, v, constraints, gamma=gamma)
+        except NoPath:
+            continue
+        out[v] = (p.cost, p.length, p.hops)
+    return out
+
+
+def test_field_paths_on_a_diamond():
+    g = graph_from(5, DIAMOND)
+    f = goal_field(g, 3, gamma=0.9)
+    fp = field_paths(g, f)
+    assert fp.sources.tolist() == [0, 1, 2, 3, 4]
+    # 0 reaches 3 in two hops through 1 (the first edge on the tie): length 1 + 1
+    assert fp.cost[:4].tolist() == [-math.log(0.9 * 0.9), -math.log(0.9), -math.log(0.9), 0.0]
+    assert fp.length[:4].tolist() == [2.0, 1.0, 2.0, 0.0]
+    assert fp.hops.tolist() == [2, 1, 1, 0, -1]
+    assert fp.cost[4] == fp.length[4] == math.inf  # 4 has no way to 3
+    # an avoided start has no plan, though it has activation
+    fp = field_paths(g, goal_field(g, 3, Constraints(avoid_nodes={1})),
+                     [0, 1], Constraints(avoid_nodes={1}))
+    assert fp.hops.tolist() == [2, -1] and fp.length.tolist() == [4.0, math.inf]
+    with pytest.raises(NodeNotFound):
+        field_paths(g, f, [5])
+
+
+def test_field_paths_sums_a_long_path_as_plan_does():
+    # 300 hops of irregular norms: numpy's pairwise sum, not a running one, is the plan's length
+    rng = np.random.default_rng(0)
+    steps = rng.uniform(0.1, 1.0, (300, 1)) * [[1.0, 0.0]]
+    g = graph_from(301, [(i, i + 1, steps[i].tolist()) for i in range(300)])
+    fp = field_paths(g, goal_field(g, 300))
+    p = plan(g, 0, 300)
+    assert (fp.cost[0], fp.length[0], fp.hops[0]) == (p.cost, p.length, p.hops)
+    assert p.length != sum(steps[:, 0].tolist())  # a running sum would be off in the last place
+
+
+@pytest.mark.parametrize(("constraints", "gamma"), CONSTRAINTS)
+def test_goal_fields_equal_goal_field_bit_for_bit(small_map, constraints, gamma):
+    g = small_map
+    goals = [0, 7, 7, 3, g.n_nodes - 1]
+    for field, goal in zip(goal_fields(g, goals, constraints, gamma=gamma), goals, strict=True):
+        want = goal_field(g, goal, constraints, gamma=gamma)
+        assert field.goal == goal
+        assert np.array_equal(field.activation, want.activation)
+        assert np.array_equal(field.next_edge, want.next_edge)
+        assert np.array_equal(field.next_node, want.next_node)
+    assert goal_fields(g, [], constraints, gamma=gamma) == []
+    with pytest.raises(NodeNotFound):
+        goal_fields(g, [g.n_nodes])
+
+
+@pytest.mark.parametrize(("constraints", "gamma"), CONSTRAINTS)
+def test_field_paths_equal_plan_on_every_pair(small_map, constraints, gamma):
+    g = small_map
+    fields = goal_fields(g, range(g.n_nodes), constraints, gamma=gamma)
+    unreachable = 0
+    for f in fields:
+        fp = field_paths(g, f, None, constraints)
+        for s in range(g.n_nodes):
+            try:
+                p = plan(g, s, f.goal, constraints, gamma=gamma, field=f)
+            except NoPath:
+                assert (fp.cost[s], fp.length[s], fp.hops[s]) == (math.inf, math.inf, -1)
+                unreachable += 1
+                continue
+            assert (fp.cost[s], fp.length[s], fp.hops[s]) == (p.cost, p.length, p.hops)
+            assert math.copysign(1, fp.cost[s]) == math.copysign(1, p.cost)
+    assert 0 < unreachable < g.n_nodes ** 2 / 2
+
+
+def test_reachable_within_on_a_diamond():
+    g = graph_from(5, DIAMOND)
+    w = -math.log(0.9)
+    r = reachable_within(g, 0, max_cost=w * 1.5)
+    assert r.start == 0 and r.nodes.tolist() == [0, 1, 2]
+    assert r.cost.tolist() == [-0.0, w, w] and r.length.tolist() == [0.0, 1.0, 2.0]
+    assert r.hops.tolist() == [0, 1, 1]
+    everything = reachable_within(g, 0, max_cost=math.inf)
+    assert everything.nodes.tolist() == [0, 1, 2, 3, 4]
+    assert everything.length.tolist() == [0.0, 1.0, 2.0, 2.0, 2.5]
+    # the plan to 3 goes through 1 (length 2), so 3 is within a length of 2 but 2 is not
+    assert reachable_within(g, 0, max_length=1.0).nodes.tolist() == [0, 1]
+    assert reachable_within(g, 0, max_length=2.0).nodes.tolist() == [0, 1, 2, 3]
+    assert reachable_within(g, 0, max_length=0.0).nodes.tolist() == [0]
+    assert reachable_within(g, 4, max_cost=10.0).nodes.tolist() == [4]
+    avoided = reachable_within(g, 0, Constraints(avoid_nodes={1}), max_cost=10.0)
+    assert avoided.nodes.tolist() == [0, 2, 3, 4] and avoided.length[2] == 4.0
+    assert len(reachable_within(g, 0, Constraints(avoid_nodes={0}), max_cost=10.0).nodes) == 0
+    for bad in [{}, {"max_cost": 1.0, "max_length": 1.0}, {"max_cost": -1.0},
+                {"max_length": math.nan}]:
+        with pytest.raises(ValueError):
+            reachable_within(g, 0, **bad)
+
+
+@pytest.mark.parametrize(("constraints", "gamma"), CONSTRAINTS)
+def test_reachable_within_equals_plan_from_every_start(small_map, constraints, gamma):
+    g = small_map
+    for start in range(0, g.n_nodes, 41):
+        plans = _plans_from(g, start, constraints, gamma)
+        lower_cost, lower_length = plan_lower_bounds(g, start, constraints, gamma=gamma)
+        for v, (cost, length, _) in plans.items():
+            assert lower_cost[v] <= cost * (1 + 1e-12) and lower_length[v] <= length * (1 + 1e-12)
+        costs = sorted({c for c, _, _ in plans.values()})
+        lengths = sorted({ln for _, ln, _ in plans.values()})
+        # bounds at, between and beyond the plans' own values
+        for key, values in (("max_cost", costs), ("max_length", lengths)):
+            picks = [values[0], values[len(values) // 2], values[-1], values[-1] * 2]
+            picks += [(values[i] + values[i + 1]) / 2 for i in range(0, len(values) - 1, 7)]
+            for bound in picks:
+                r = reachable_within(g, start, constraints, gamma=gamma, **{key: bound})
+                index = 0 if key == "max_cost" else 1
+                want = {v for v, p in plans.items() if p[index] <= bound}
+                assert set(r.nodes.tolist()) == want
+                for v, c, ln, h in zip(r.nodes, r.cost, r.length, r.hops, strict=True):
+                    assert (c, ln, h) == plans[v]
+                assert list(zip(r.cost, r.nodes, strict=True)) == sorted(
+                    zip(r.cost, r.nodes, strict=True))

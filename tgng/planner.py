@@ -51,6 +51,12 @@ __all__ = [
     "goal_activation",
     "propagate_activity",
     "plan",
+    "goal_fields",
+    "FieldPaths",
+    "field_paths",
+    "plan_lower_bounds",
+    "Reachable",
+    "reachable_within",
     "parse_direction",
     "reachable_from",
     "no_path",
@@ -573,3 +579,378 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     act = float(a[start])
     return Plan(nodes=nodes, motors=graph.motor[edges], activation=act, cost=-math.log(act),
                 length=float(graph.motor_norm[edges].sum()))
+
+
+# ---------------------------------------------------------------- many plans at once
+# A table of plans (every source toward every target) needs one goal field per target, and
+# a plan from every source is then a walk along that field: the functions below compute the
+# fields in one batch and summarise the walks, giving exactly what plan() would (the same
+# activation, the same path, the same floating-point sums).
+
+
+def _field_from(graph: SensorimotorGraph, goal: int, a: np.ndarray, factor: np.ndarray,
+                cost: np.ndarray | None) -> GoalField:
+    """The :class:`GoalField` of activation ``a``, as :func:`goal_field` makes it."""
+    # the term of eq. 3 each out-edge offers its source: gamma_ij a_j - e ||mv_ij||
+    score = factor * a[graph.indices] - (0.0 if cost is None else cost)
+    next_edge = np.empty(graph.n_nodes, dtype=np.int64)
+    _first_best_edges(graph.indptr, score, next_edge)
+    next_edge[~(a > 0)] = -1
+    next_edge[goal] = -1
+    next_node = np.full(graph.n_nodes, -1, dtype=np.int64)
+    has_next = next_edge >= 0
+    next_node[has_next] = graph.indices[next_edge[has_next]]
+    return GoalField(goal=goal, activation=a, next_edge=next_edge, next_node=next_node)
+
+
+def goal_fields(graph: SensorimotorGraph, goals: list[int] | np.ndarray,
+                constraints: Constraints | None = None, *,
+                gamma: float = GAMMA) -> list[GoalField]:
+    """:func:`goal_field` toward each of ``goals``, computed together.
+
+    Equal to ``[goal_field(graph, g, constraints, gamma=gamma) for g in goals]``, array
+    for array and bit for bit, with the propagation factors computed once and one field per
+    distinct goal (a goal listed twice gets the same field).
+
+    Raises
+    ------
+    NodeNotFound
+        If a goal is not a node.
+    """
+    goals = [_check_node(graph, g, "goal") for g in goals]
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    cost = _effort_costs(graph, constraints)
+    fields: dict[int, GoalField] = {}
+    for g in goals:
+        if g not in fields:
+            fields[g] = _field_from(graph, g, _fixed_point(graph, g, constraints, factor),
+                                    factor, cost)
+    return [fields[g] for g in goals]
+
+
+@numba.njit(cache=True)
+def _block_sum(a, lo, n):  # type: ignore[no-untyped-def]
+    """numpy's sum of a block of at most 128 values: in order below 8, else in eight
+    interleaved partial sums, added pairwise, then the rest in order."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True)
+def _pairwise_sum(a, lo, n):  # type: ignore[no-untyped-def]
+    """``a[lo:lo + n].sum()`` as numpy adds a contiguous float64 array, so that a walk's
+    length is the very float :func:`plan` gets from ``ndarray.sum``: blocks of at most 128
+    (:func:`_block_sum`), a longer run split in two at a multiple of 8 below its half and the
+    halves' sums added. The recursion runs on an explicit stack (numba's cache cannot hold a
+    recursive function)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    # frames: start, count, phase (0: left half next, 1: right half next, 2: add), left sum
+    starts = np.empty(64, dtype=np.int64)
+    counts = np.empty(64, dtype=np.int64)
+    phases = np.empty(64, dtype=np.int64)
+    lefts = np.empty(64)
+    starts[0], counts[0], phases[0] = lo, n, 0
+    top = 1
+    ret = 0.0
+    while top > 0:
+        f = top - 1
+        m = counts[f]
+        if m <= 128:
+            ret = _block_sum(a, starts[f], m)
+            top -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if phases[f] == 0:
+            phases[f] = 1
+            starts[top], counts[top], phases[top] = starts[f], half, 0
+            top += 1
+        elif phases[f] == 1:
+            lefts[f] = ret
+            phases[f] = 2
+            starts[top], counts[top], phases[top] = starts[f] + half, m - half, 0
+            top += 1
+        else:
+            ret = lefts[f] + ret
+            top -= 1
+    return ret
+
+
+@numba.njit(cache=True)
+def _walk_field(next_edge, next_node, norm, activation, goal, sources, blocked,  # type: ignore[no-untyped-def]
+                cost, length, hops, buf):
+    """Walk the field's best edges from each source to the goal, as :func:`plan` does:
+    -log of the start's activation, the pairwise sum of the hops' motor norms, the hops
+    (inf, inf, -1 where plan() finds no path; hops -2 if a walk breaks off, a bug)."""
+    for k in range(sources.shape[0]):
+        s = sources[k]
+        a = activation[s]
+        cost[k] = math.inf
+        length[k] = math.inf
+        hops[k] = -1
+        if blocked[s] or not a > 0:
+            continue
+        i = s
+        h = 0
+        while i != goal:
+            e = next_edge[i]
+            if e < 0 or h >= buf.shape[0]:
+                h = -2
+                break
+            buf[h] = norm[e]
+            h += 1
+            i = next_node[i]
+        if h == -2:
+            hops[k] = -2
+            continue
+        cost[k] = -math.log(a)
+        length[k] = _pairwise_sum(buf, 0, h)
+        hops[k] = h
+
+
+@dataclass(frozen=True, eq=False)
+class FieldPaths:
+    """The plans from many starts toward one goal, summarised.
+
+    Attributes
+    ----------
+    sources : ndarray of int64, shape (S,)
+    cost, length : ndarray, shape (S,)
+        :attr:`Plan.cost` and :attr:`Plan.length` of each source's plan; inf where
+        :func:`plan` raises :class:`NoPath`.
+    hops : ndarray of int64, shape (S,)
+        :attr:`Plan.hops`; -1 where there is no plan.
+    """
+
+    sources: np.ndarray
+    cost: np.ndarray
+    length: np.ndarray
+    hops: np.ndarray
+
+
+def field_paths(graph: SensorimotorGraph, field: GoalField,
+                sources: list[int] | np.ndarray | None = None,
+                constraints: Constraints | None = None) -> FieldPaths:
+    r"""Cost, length and hops of :func:`plan`'s plan from each source, from one goal field.
+
+    For every source :math:`s` the plan follows the field's best edges from :math:`s` to the
+    goal; its cost is :math:`-\log a_s` and its length the sum of the traversed motor
+    vectors' norms :math:`\sum \|mv_{ij}\|` (added in numpy's order, so both equal
+    ``plan(graph, s, field.goal, constraints, field=field)``'s to the last bit). A start
+    in ``constraints.avoid_nodes``, or one without activation, has no plan (inf, inf, -1).
+
+    Parameters
+    ----------
+    field : GoalField
+        :func:`goal_field` (or :func:`goal_fields`) toward the goal, under ``constraints``.
+    sources : sequence of int, optional
+        The starts; every node by default.
+
+    Raises
+    ------
+    NodeNotFound
+        If a source is not a node.
+    """
+    if sources is None:
+        src = np.arange(graph.n_nodes, dtype=np.int64)
+    else:
+        src = np.array([_check_node(graph, s, "start") for s in sources], dtype=np.int64)
+    blocked = np.zeros(graph.n_nodes, dtype=np.bool_)
+    if constraints and constraints.avoid_nodes:
+        blocked[[n for n in constraints.avoid_nodes if 0 <= n < graph.n_nodes]] = True
+    cost = np.empty(len(src))
+    length = np.empty(len(src))
+    hops = np.empty(len(src), dtype=np.int64)
+    # a plan visits no node twice (see plan), so it has fewer hops than the map has nodes
+    buf = np.empty(max(graph.n_nodes, 1))
+    _walk_field(field.next_edge, field.next_node, graph.motor_norm, field.activation,
+                field.goal, src, blocked, cost, length, hops, buf)
+    if (hops == -2).any():  # pragma: no cover - guarded by plan's invariant
+        raise RuntimeError("a walk did not reach the goal; the field is not a fixed point")
+    return FieldPaths(sources=src, cost=cost, length=length, hops=hops)
+
+
+# ---------------------------------------------------------------- reachable sets
+# The nodes within a cost (or a length) of a start: every node v whose plan from the start,
+# plan(graph, start, v), costs at most that. Each such plan needs v's own goal field; a cheap
+# forward search from the start first bounds which nodes can be in the set.
+
+#: Relative slack of a lower bound against the exact value it bounds: the two add the same
+#: terms in different orders (a few units in the last place apart, far below 1e-9).
+_SLACK = 1e-9
+
+
+def plan_lower_bounds(graph: SensorimotorGraph, start: int,
+                      constraints: Constraints | None = None, *,
+                      gamma: float = GAMMA) -> tuple[np.ndarray, np.ndarray]:
+    r"""Lower bounds on the cost and the length of :func:`plan`'s plan from ``start`` to
+    every node, shapes (N,) and (N,).
+
+    The cost bound is the shortest path from ``start`` on weights
+    :math:`-\log \gamma_{ij}` (Dijkstra forward from the start): the plan's cost itself when
+    there is no effort (up to the order in which the floating-point sum is added), and below
+    it with effort, which only lowers activation. The length bound is the shortest path on
+    weights :math:`\|mv_{ij}\|`: the plan's path is one of the paths it minimises over. Both
+    use only edges the constraints leave traversable; inf where there is none (everywhere but
+    at the start if the start is avoided, and there too).
+
+    Raises
+    ------
+    NodeNotFound
+        If ``start`` is not a node.
+    """
+    start = _check_node(graph, start, "start")
+    n = graph.n_nodes
+    if constraints and start in constraints.avoid_nodes:
+        return np.full(n, math.inf), np.full(n, math.inf)
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    keep = factor > 0
+    src, dst = graph.sources[keep], graph.indices[keep]
+    fwd = csr_matrix((-np.log(factor[keep]), (src, dst)), shape=(n, n))
+    cost = dijkstra(fwd, directed=True, indices=[start])[0]
+    # scipy reads an explicit 0 as no edge: a motionless edge weighs the least positive float
+    norm = np.maximum(graph.motor_norm[keep], np.finfo(np.float64).smallest_subnormal)
+    length = dijkstra(csr_matrix((norm, (src, dst)), shape=(n, n)), directed=True,
+                      indices=[start])[0]
+    return cost, length
+
+
+@numba.njit(cache=True)
+def _walk_scores(indptr, indices, factor, effort, norm, activation, start, goal,  # type: ignore[no-untyped-def]
+                 buf):
+    """:func:`plan`'s walk from ``start`` on an activation alone: at each node the first
+    out-edge of highest :math:`\\gamma_{ij} a_j - e \\|mv_{ij}\\|` (:func:`goal_field`'s best
+    edge); returns the hops (-1 if the walk breaks off) and the pairwise sum of the norms."""
+    i = start
+    h = 0
+    while i != goal:
+        best_e = -1
+        best = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            score = factor[e] * activation[indices[e]] - effort[e]
+            if best_e < 0 or score > best:
+                best = score
+                best_e = e
+        if best_e < 0 or h >= buf.shape[0]:
+            return -1, math.inf
+        buf[h] = norm[best_e]
+        h += 1
+        i = indices[best_e]
+    return h, _pairwise_sum(buf, 0, h)
+
+
+@dataclass(frozen=True, eq=False)
+class Reachable:
+    """The nodes within a bound of a start, cheapest first (then by node id).
+
+    Attributes
+    ----------
+    start : int
+    nodes : ndarray of int64, shape (K,)
+    cost, length : ndarray, shape (K,)
+        ``plan(graph, start, node).cost`` and ``.length`` for each node.
+    hops : ndarray of int64, shape (K,)
+    """
+
+    start: int
+    nodes: np.ndarray
+    cost: np.ndarray
+    length: np.ndarray
+    hops: np.ndarray
+
+
+def reachable_within(graph: SensorimotorGraph, start: int,
+                     constraints: Constraints | None = None, *, gamma: float = GAMMA,
+                     max_cost: float | None = None, max_length: float | None = None,
+                     bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Reachable:
+    r"""Every node whose plan from ``start`` costs at most ``max_cost`` (or is at most
+    ``max_length`` long), with that plan's cost, length and hops.
+
+    Node :math:`v` is in the set if ``plan(graph, start, v, constraints, gamma=gamma)``
+    exists and its ``cost`` :math:`= -\log a_{start}` toward :math:`v` is
+    :math:`\le` ``max_cost`` (or its ``length``, the sum of the norms of the motor vectors
+    along the planned path, :math:`\le` ``max_length``; the planned path is the cheapest
+    one, not the shortest, so this is the length the plan walks). The start is in it at
+    cost 0. The values equal plan()'s to the last bit: for each candidate (a node whose
+    :func:`plan_lower_bounds` are within the bound) the fixed point of eq. 3 toward it is
+    computed as :func:`goal_field` computes it (without effort, only out to the start's
+    distance, which holds every node the plan's walk reads) and walked as plan() walks it.
+
+    Parameters
+    ----------
+    max_cost, max_length : float
+        Exactly one, >= 0.
+    bounds : pair of ndarray, optional
+        :func:`plan_lower_bounds` for this start, constraints and gamma, if computed already.
+
+    Raises
+    ------
+    NodeNotFound
+        If ``start`` is not a node.
+    ValueError
+        Unless exactly one bound is given, and it is a number >= 0 (inf is fine).
+    """
+    if (max_cost is None) == (max_length is None):
+        raise ValueError("give exactly one of max_cost and max_length")
+    bound = float(max_cost if max_cost is not None else max_length)  # type: ignore[arg-type]
+    if not bound >= 0:
+        raise ValueError(f"the bound must be a number >= 0, got {bound!r}")
+    start = _check_node(graph, start, "start")
+    constraints = constraints or Constraints()
+    lower_cost, lower_length = bounds or plan_lower_bounds(graph, start, constraints,
+                                                           gamma=gamma)
+    lower = lower_cost if max_cost is not None else lower_length
+    candidates = np.flatnonzero(np.isfinite(lower_cost) & (lower <= bound * (1 + _SLACK)))
+    if start in constraints.avoid_nodes:
+        candidates = candidates[:0]
+    factor = propagation_factors(graph, constraints, gamma=gamma)
+    effort = _effort_costs(graph, constraints)
+    keep = factor > 0
+    rev = _reversed_csr(graph, keep, -np.log(factor[keep])) if effort is None else None
+    no_effort = np.zeros(len(factor))
+    buf = np.empty(max(graph.n_nodes, 1))
+    cost = np.full(len(candidates), math.inf)
+    length = np.full(len(candidates), math.inf)
+    hops = np.full(len(candidates), -1, dtype=np.int64)
+    for k, v in enumerate(candidates.tolist()):
+        if rev is not None:
+            # the walk from the start reads only nodes nearer to v than the start is
+            reach = lower_cost[v] * (1 + _SLACK) + 1e-12
+            a = np.exp(-dijkstra(rev, directed=True, indices=[v], limit=reach)[0])
+        else:
+            assert effort is not None
+            a = _activation_with_effort(graph, v, factor, effort)
+        if not a[start] > 0:
+            continue
+        h, walked = _walk_scores(graph.indptr, graph.indices, factor,
+                                 no_effort if effort is None else effort, graph.motor_norm,
+                                 a, start, v, buf)
+        if h < 0:  # pragma: no cover - guarded by plan's invariant
+            raise RuntimeError("a walk did not reach its goal; the field is not a fixed point")
+        cost[k], length[k], hops[k] = -math.log(float(a[start])), walked, h
+    within = (cost if max_cost is not None else length) <= bound
+    order = np.lexsort((candidates[within], cost[within]))
+    return Reachable(start=start, nodes=candidates[within][order], cost=cost[within][order],
+                     length=length[within][order], hops=hops[within][order])
