@@ -4,13 +4,25 @@ picture is ever empty."""
 
 from __future__ import annotations
 
+import fcntl
+import http.server
+import json
+import os
+import pty
+import re
+import struct
+import subprocess
+import sys
+import termios
+import threading
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
+from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import plan
+from tgng.planner import Constraints, plan
 from tgng.render import (
     draw,
     embed,
@@ -227,3 +239,128 @@ def test_state_from_json_reads_a_state_and_a_snapshot():
                 "nodes": [{"id": i, "prototype": p} for i, p in enumerate(outside["nodes"])]}
     name, read = state_from_json(snapshot)
     assert name == "four" and read.same_as(state)
+
+
+# ---------------------------------------------------------------------------- tgng render
+def test_render_command_draws_a_map_file_with_a_plan(tmp_path, capsys):
+    from tgng.cli import main
+
+    traj = explore("teleport", 20_000, sensor="xy", seed=1)
+    state = TGNG(theta=0.4).partial_fit(traj.sensors, traj.motors, traj.resets).get_state()
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(state.to_json()))
+    out = tmp_path / "map.svg"
+    argv = [str(path), "--layout", "teleport", "--start", "1.5,1.5", "--goal", "19.5,1.5",
+            "--penalty", "+x=0.5", "-o", str(out)]
+    assert main(["render", *argv]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    root = parse(out.read_text())
+    graph = SensorimotorGraph.from_state(state)
+    want = plan(graph, graph.nearest([1.5, 1.5]), graph.nearest([19.5, 1.5]),
+                Constraints({"+x": 0.5}))
+    assert group(root, "plan").get("data-nodes") == " ".join(map(str, want.nodes))
+    assert len(group(root, "nodes").findall("svg:circle", NS)) == state.n_nodes
+    assert group(root, "walls").findall("svg:rect", NS)
+    png = tmp_path / "map.png"
+    assert main(["render", str(path), "--goal", "3", "--value", "activation", "-o", str(png),
+                 "--scale", "1"]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_render_command_reads_a_running_service(tmp_path, capsys):
+    from tgng.cli import main
+
+    state = small_state()
+    learner = state.to_json()
+    outside = {k: learner.pop(k) for k in ("nodes", "params", "sensor_dim", "motor_dim")}
+    snapshot = {"graph": {"name": "four", "learner": learner, "params": {}, "sensor_dim": 2,
+                          "motor_dim": 2},
+                "nodes": [{"id": i, "prototype": p} for i, p in enumerate(outside["nodes"])]}
+    seen = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - the standard library's name
+            seen.append((self.path, self.headers.get("Authorization")))
+            ok = self.path == "/v1/maps/7/snapshot"
+            body = json.dumps(snapshot if ok else {"code": "map_not_found",
+                                                   "detail": "no map"}).encode()
+            self.send_response(200 if ok else 404)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{server.server_port}"
+    try:
+        out = tmp_path / "m.svg"
+        assert main(["render", "--url", url, "--map-id", "7", "--key", "tgng_k",
+                     "-o", str(out)]) == 0
+        assert seen[-1] == ("/v1/maps/7/snapshot", "Bearer tgng_k")
+        assert len(group(parse(out.read_text()), "nodes").findall("svg:circle", NS)) == 4
+        capsys.readouterr()
+        assert main(["render", "--url", url, "--map-id", "8", "-o", str(out)]) == 1
+        assert "404 map_not_found: no map" in capsys.readouterr().err
+    finally:
+        server.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["-o", "x.svg"], "give exactly one map"),
+        (["m.json", "-o", "x.gif"], "must end in .svg or .png"),
+        (["no-such.json", "-o", "x.svg"], "cannot read no-such.json"),
+    ],
+)
+def test_render_command_errors_are_one_line(argv, expected, capsys, tmp_path, monkeypatch):
+    from tgng.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "m.json").write_text("{}")
+    assert main(["render", *argv]) != 0
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and expected in err
+
+
+# ---------------------------------------------------------------------------- progress
+PROGRESS = re.compile(r"\r|it/s|s/it|seed/s|step/s|obs/s|\d+%\|")
+
+
+def _tgng(args: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tgng.cli", *args], text=True, timeout=600,
+                          **kw)
+
+
+def test_long_commands_print_no_progress_into_a_pipe(tmp_path):
+    for args in (["evaluate", "--maze", "empty", "--steps", "3000", "--seeds", "2"],
+                 ["render", "--explore", "empty", "--steps", "30000", "-o",
+                  str(tmp_path / "e.svg")]):
+        done = _tgng(args, capture_output=True)  # stdout and stderr are pipes, not terminals
+        assert done.returncode == 0, done.stderr
+        assert not PROGRESS.search(done.stderr) and not PROGRESS.search(done.stdout), done
+
+
+def test_on_a_terminal_a_progress_bar_is_shown(tmp_path):
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    try:
+        done = _tgng(["render", "--explore", "empty", "--steps", "30000", "-o",
+                      str(tmp_path / "e.svg")], stdout=subprocess.PIPE, stderr=follower)
+        os.close(follower)
+        shown = b""
+        while True:
+            try:
+                chunk = os.read(leader, 65536)
+            except OSError:  # the terminal is closed once the process is gone
+                break
+            if not chunk:
+                break
+            shown += chunk
+    finally:
+        os.close(leader)
+    assert done.returncode == 0
+    assert b"learning" in shown and b"100%" in shown

@@ -307,8 +307,10 @@ def check_learner(options: dict[str, Any]) -> None:
 
 
 def run_seeds(options: dict[str, Any], steps: int | Sequence[int], seeds: Sequence[int],
-              jobs: int = 1) -> list[list[SeedResult]]:
+              jobs: int = 1, desc: str = "seeds") -> list[list[SeedResult]]:
     """:func:`run_seed` for each seed (in ``jobs`` processes), in seed order.
+
+    A progress bar counts the seeds done on stderr when it is a terminal (none in a pipe).
 
     Raises
     ------
@@ -317,10 +319,19 @@ def run_seeds(options: dict[str, Any], steps: int | Sequence[int], seeds: Sequen
     """
     check_learner(options)
     work = partial(_run_one, options, steps)
-    if jobs == 1:
-        return [work(s) for s in seeds]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(work, seeds))
+    with progress_bar(total=len(seeds), unit="seed", desc=desc, leave=False) as bar:
+        if jobs == 1:
+            done = []
+            for s in seeds:
+                done.append(work(s))
+                bar.update()
+            return done
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            results = []
+            for result in pool.map(work, seeds):  # in seed order, as each one is done
+                results.append(result)
+                bar.update()
+            return results
 
 
 def _run_one(options: dict[str, Any], steps: int | Sequence[int],
@@ -353,7 +364,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if not os.path.isdir(folder):
             raise CLIError(f"cannot write --json {args.json}: no folder {folder}", status=2)
     t0 = time.perf_counter()
-    results = [r[0] for r in run_seeds(options, args.steps, range(args.seeds), args.jobs)]
+    results = [r[0] for r in run_seeds(options, args.steps, range(args.seeds), args.jobs,
+                                       desc=f"{args.steps:,} steps per seed")]
     summary = summarize(results)
     label = f"{args.maze} {args.sensor} {args.steps:,} steps"
     print(format_table([(label, summary)]))
@@ -375,7 +387,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress(**kwargs: Any) -> Any:
+def progress_bar(**kwargs: Any) -> Any:
     """A tqdm progress bar on stderr, shown only when stderr is a terminal (``disable=None``):
     a pipe, a log file or CI gets none."""
     from tqdm import tqdm
@@ -396,7 +408,7 @@ def _learn_with_progress(args: argparse.Namespace) -> tuple[Any, Any]:
     traj = explore(args.explore, args.steps, sensor=args.sensor, seed=args.seed)
     model = TGNG(**options)
     chunk = 10_000  # learning in batches gives the identical map (TGNG.partial_fit)
-    with _progress(total=args.steps, unit="step", unit_scale=True, desc="learning") as bar:
+    with progress_bar(total=args.steps, unit="step", unit_scale=True, desc="learning") as bar:
         for lo in range(0, args.steps, chunk):
             hi = min(lo + chunk, args.steps)
             model.partial_fit(traj.sensors[lo:hi], traj.motors[lo:hi], traj.resets[lo:hi])

@@ -308,7 +308,7 @@ def run_experiment(name: str, *, seeds: int = 10, out: str = "results", jobs: in
         if runs is None:
             print(f"[{name} {i}/{n}] {setting.label}: {seeds} seeds × {steps[-1]:,} steps ...",
                   file=log, flush=True)
-            runs = run_seeds(options, steps, range(seeds), jobs)
+            runs = run_seeds(options, steps, range(seeds), jobs, desc=setting.label)
             cache.put(key, steps, runs)
         print(f"[{name} {i}/{n}] {setting.label}: "
               + ("reused" if reused else f"done in {time.perf_counter() - t1:.1f} s"),
