@@ -14,7 +14,7 @@ import threading
 import time
 from typing import Any
 
-from tgng.cli import DEFAULT_THETA, CLIError, integer
+from tgng.cli import DEFAULT_THETA, CLIError, integer, progress_bar
 from tgng.cli import maze as maze_layout
 from tgng.cli import theta as theta_value
 from tgng.world import SENSORS
@@ -33,6 +33,13 @@ SERVE_MODULES = (
 )
 EXPLORE_MODULES = ("httpx",)
 LOG_LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
+# With --workers > 1 uvicorn's supervisor pings every worker twice a second and kills one that
+# does not answer within this many seconds (its default: 5). A starting worker imports numpy,
+# scipy and numba and loads the compiled kernels, mostly holding the GIL, so on a loaded
+# machine it missed 5 s again and again: each was killed and replaced, and the service never
+# answered (tests/service/test_service_concurrency.py, two workers, load average 11). A worker
+# that hangs later is now replaced after this long instead.
+WORKER_HEALTHCHECK_S = 60
 
 
 def missing_modules(modules: tuple[str, ...]) -> list[str]:
@@ -248,6 +255,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             port=args.port,
             workers=args.workers,
             log_level=args.log_level,
+            timeout_worker_healthcheck=WORKER_HEALTHCHECK_S,
         )
     finally:
         stop.set()
@@ -546,23 +554,27 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
     tr = explore(maze, args.steps, sensor=args.sensor, seed=args.seed)
     steps = m["steps"]
     t0, sent = time.perf_counter(), 0
-    while sent < args.steps:
-        hi = min(sent + args.batch, args.steps)
-        body = {"observations": _observations(tr, sent, hi), "expected_steps": steps}
-        if sent == 0 and steps:
-            body["observations"][0]["reset"] = True  # a new episode on an existing map
-        r = c.post(f"/v1/maps/{map_id}/observations", json=body)
-        if r.status_code == 409:  # another client moved the map on: resume from its count
-            steps = r.json()["current_steps"]
-            continue
-        res = _check(r)
-        steps, sent = res["steps"], hi
-        rate = sent / (time.perf_counter() - t0)
-        print(
-            f"  version {res['version']}: {res['steps']:,} steps, {res['nodes']} nodes, "
-            f"{res['edges']} edges ({rate:,.0f} obs/s)",
-            flush=True,
-        )
+    # A progress bar on a terminal only (tqdm's disable=None); the last batch's line in any case.
+    with progress_bar(total=args.steps, unit="obs", unit_scale=True, desc="ingest") as bar:
+        while sent < args.steps:
+            hi = min(sent + args.batch, args.steps)
+            body = {"observations": _observations(tr, sent, hi), "expected_steps": steps}
+            if sent == 0 and steps:
+                body["observations"][0]["reset"] = True  # a new episode on an existing map
+            r = c.post(f"/v1/maps/{map_id}/observations", json=body)
+            if r.status_code == 409:  # another client moved the map on: resume from its count
+                steps = r.json()["current_steps"]
+                continue
+            res = _check(r)
+            bar.update(hi - sent)
+            bar.set_postfix(version=res["version"], nodes=res["nodes"], edges=res["edges"])
+            steps, sent = res["steps"], hi
+    rate = sent / (time.perf_counter() - t0)
+    print(
+        f"  version {res['version']}: {res['steps']:,} steps, {res['nodes']} nodes, "
+        f"{res['edges']} edges ({rate:,.0f} obs/s)",
+        flush=True,
+    )
     env = MazeEnv(maze, sensor=args.sensor)
     here = tr.sensors[-1].tolist()
     goals = maze.evaluation_locations()[: args.goals]
