@@ -1,14 +1,21 @@
 """Many clients: serialised ingests per map, consistent readers, several workers on one database."""
 
+import os
 import threading
 import time
+from collections import Counter
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from sqlalchemy import create_engine, text
 from svc_helpers import as_observations, library_snapshot, new_map, walk
+from test_service_crash import Server
+
+LONG = os.environ.get("TGNG_LONG_TESTS", "") not in ("", "0")
 
 
 def _batches(n_batches: int, size: int) -> list[list[dict]]:
@@ -199,3 +206,127 @@ def test_readers_do_not_wait_for_a_writer(client, database_url: str, backend: st
             conn.rollback()
     finally:
         engine.dispose()
+
+
+# The load of issue 9: 2 writers and 32 readers against `tgng serve --workers 2`, for
+# SHORT_SECONDS by default and LONG_SECONDS with TGNG_LONG_TESTS=1 (docs/reliability.md).
+SHORT_SECONDS, LONG_SECONDS = 3.0, 60.0
+WRITERS, READERS, WORKERS = 2, 32, 2
+
+
+@pytest.mark.long
+def test_writers_and_readers_against_two_workers(
+    backend: str, empty_database_url: str, tmp_path: Path
+) -> None:
+    if backend == "sqlite" and not LONG:
+        pytest.skip("the default run loads PostgreSQL only (TGNG_LONG_TESTS=1: SQLite too)")
+    seconds = LONG_SECONDS if LONG else SHORT_SECONDS
+    server = Server(empty_database_url, tmp_path, workers=WORKERS)
+    server.start()
+    try:
+        with httpx.Client(base_url=server.url, timeout=60) as c:
+            map_id = new_map(c, "load")
+            # A first ingest that walks every way across the map, so plans have a path.
+            seed = as_observations(walk(2_000, seed=1))
+            r = c.post(f"/v1/maps/{map_id}/observations", json={"observations": seed})
+            assert r.status_code == 200, r.text
+        nodes_at = {r.json()["version"]: r.json()["nodes"]}
+        batches: dict[int, list[dict]] = {}  # version -> the batch that made it
+        errors: list[str] = []
+        answers: Counter[str] = Counter()
+        seen: list[tuple[int, int]] = []  # (version, node count) of every locate
+        lock = threading.Lock()
+        next_seed = iter(range(1_000, 10**9))
+        go = threading.Event()  # set, with the deadline, once every thread is started
+        deadline = [0.0]
+
+        def until_deadline() -> Iterator[int]:
+            """0, 1, 2, ... while the deadline is not passed (and 0 in any case)."""
+            go.wait()
+            i = 0
+            while i == 0 or time.monotonic() < deadline[0]:
+                yield i
+                i += 1
+
+        def writer() -> None:
+            with httpx.Client(base_url=server.url, timeout=60) as c:
+                for _ in until_deadline():
+                    with lock:
+                        batch = as_observations(walk(100, seed=next(next_seed)))
+                    try:
+                        r = c.post(f"/v1/maps/{map_id}/observations",
+                                   json={"observations": batch})
+                    except httpx.HTTPError as exc:
+                        errors.append(f"ingest: {exc!r}")
+                        continue
+                    if r.status_code != 200:
+                        errors.append(f"ingest: {r.status_code} {r.text[:200]}")
+                        continue
+                    body = r.json()
+                    with lock:
+                        batches[body["version"]] = batch
+                        nodes_at[body["version"]] = body["nodes"]
+                        answers["ingest"] += 1
+
+        def reader(k: int) -> None:
+            last = 0
+            requests = [
+                ("GET", f"/v1/maps/{map_id}", None),
+                ("POST", f"/v1/maps/{map_id}/locate", {"sensor": [1.0, 1.0], "k": 1000}),
+                ("POST", f"/v1/maps/{map_id}/plan",
+                 {"start": {"sensor": [0.0, 0.0]}, "goal": {"sensor": [4.0, 4.0]}}),
+                ("POST", f"/v1/maps/{map_id}/act",
+                 {"sensor": [k % 9 / 2, k // 9 % 9 / 2], "goal": {"sensor": [2.0, 2.0]}}),
+            ]
+            with httpx.Client(base_url=server.url, timeout=60) as c:
+                for i in until_deadline():
+                    method, path, body = requests[(k + i) % len(requests)]
+                    try:
+                        r = c.request(method, path, json=body)
+                    except httpx.HTTPError as exc:
+                        errors.append(f"{path}: {exc!r}")
+                        continue
+                    if r.status_code != 200:
+                        errors.append(f"{path}: {r.status_code} {r.text[:200]}")
+                        continue
+                    version = r.json()["version"]
+                    if version < last:  # versions never go backwards for a reader
+                        errors.append(f"{path}: version {version} after {last}")
+                    last = version
+                    with lock:
+                        answers[path.rsplit("/", 1)[-1] if body else "read"] += 1
+                        if path.endswith("/locate"):
+                            seen.append((version, len(r.json()["matches"])))
+
+        threads = [threading.Thread(target=writer) for _ in range(WRITERS)]
+        threads += [threading.Thread(target=reader, args=(k,)) for k in range(READERS)]
+        for t in threads:
+            t.start()
+        started = time.monotonic()
+        deadline[0] = started + seconds
+        go.set()
+        for t in threads:
+            t.join(timeout=seconds + 120)
+        elapsed = time.monotonic() - started
+        assert not any(t.is_alive() for t in threads)
+        assert errors == [], errors[:10]
+        assert answers["ingest"] >= WRITERS and answers["locate"] > 0 and answers["plan"] > 0
+        # Every locate saw all the nodes of its version (k = 1000 is more than the map has),
+        # none of a later one.
+        assert seen and all(nodes_at[v] == n for v, n in seen)
+        with httpx.Client(base_url=server.url, timeout=60) as c:
+            final = c.get(f"/v1/maps/{map_id}").json()
+            snapshot = c.get(f"/v1/maps/{map_id}/snapshot").json()
+        # The counts add up exactly: one version per acknowledged ingest, no gap, no repeat,
+        # and every step of every batch learned once ...
+        assert sorted(batches) == list(range(3, final["version"] + 1))
+        assert final["steps"] == len(seed) + 100 * len(batches)
+        # ... in the order of their versions: the map is the library's learner fed them so.
+        ordered = [seed] + [batches[v] for v in sorted(batches)]
+        cuts = np.cumsum([len(b) for b in ordered])[:-1].tolist()
+        assert snapshot == library_snapshot("load", _stream(ordered), *cuts)
+        print(f"\n{backend}: {WRITERS} writers, {READERS} readers, {WORKERS} workers, "
+              f"{elapsed:.1f} s: {dict(answers)}, {len(errors)} errors, "
+              f"final version {final['version']}, {final['steps']:,} steps")
+    finally:
+        server.stop()
