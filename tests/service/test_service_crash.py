@@ -74,12 +74,13 @@ def _free_port() -> int:
 
 
 class Server:
-    """`tgng serve` (one worker, uvicorn in the process itself) on a database, as a child
-    process that can be SIGKILLed and started again on the same port."""
+    """`tgng serve` on a database, as a child process that can be SIGKILLed and started again
+    on the same port. With one worker (the default) uvicorn serves in that process itself."""
 
-    def __init__(self, database_url: str, cwd: Path) -> None:
+    def __init__(self, database_url: str, cwd: Path, workers: int = 1) -> None:
         self.database_url = database_url
         self.cwd = cwd
+        self.workers = workers
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen[bytes] | None = None
@@ -90,7 +91,8 @@ class Server:
         with open(self.log, "ab") as log:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "tgng.cli", "serve", "--port", str(self.port),
-                 "--database-url", self.database_url, "--log-level", "warning"],
+                 "--database-url", self.database_url, "--log-level", "warning",
+                 "--workers", str(self.workers)],
                 cwd=self.cwd, env=env, stdout=log, stderr=log,
             )
         deadline = time.monotonic() + 300
@@ -113,9 +115,14 @@ class Server:
         assert self.proc.returncode == -signal.SIGKILL
 
     def stop(self) -> None:
+        """Ctrl-C (uvicorn stops its workers too), or SIGKILL if that does not end it."""
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=30)
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=30)
 
 
 @pytest.fixture
