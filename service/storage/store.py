@@ -199,19 +199,35 @@ _EDGE_SELECT = (
 )
 
 
+def _fetch_all(session: Session, sql: str, map_id: int) -> list[Any]:
+    """Every row of one statement on the session's own DBAPI connection (so in its transaction),
+    as the driver's tuples: SQLAlchemy's processing of each row would cost several times the
+    database's work for the hundreds of thousands of rows of a large map."""
+    conn = session.connection()
+    mark = "?" if conn.dialect.paramstyle == "qmark" else "%s"
+    cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+    try:
+        cursor.execute(sql.replace("?", mark), (map_id,))
+        rows = list(cursor.fetchall())
+    finally:
+        cursor.close()
+    return rows
+
+
 def load_state(session: Session, row: Map) -> TGNGState:
     """The learner state of a map, read from its rows (not validated here: the learner does,
     and every state was validated before it was written)."""
     d, m = row.sensor_dim, row.motor_dim
-    node_rows = session.execute(
-        select(Node.idx, Node.prototype).where(Node.map_id == row.id).order_by(Node.idx)
-    ).all()
+    node_rows = _fetch_all(
+        session, "SELECT idx, prototype FROM nodes WHERE map_id = ? ORDER BY idx", row.id
+    )
     n = len(node_rows)
     if any(idx != i for i, (idx, _) in enumerate(node_rows)):
         raise RuntimeError(f"map {row.id}: node rows are not numbered 0..{n - 1}")
-    edge_rows = session.execute(
-        select(*_EDGE_SELECT).where(Edge.map_id == row.id).order_by(Edge.id)
-    ).all()
+    columns = ", ".join(c.key for c in _EDGE_SELECT)
+    edge_rows = _fetch_all(
+        session, f"SELECT {columns} FROM edges WHERE map_id = ? ORDER BY id", row.id
+    )
     e = len(edge_rows)
     cols = list(zip(*edge_rows, strict=True)) if e else [()] * len(_EDGE_SELECT)
     scalars = dict(row.learner)
