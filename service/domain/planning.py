@@ -6,6 +6,8 @@ validating them again would only cost time on the hot path (the tests validate t
 
 import math
 from dataclasses import dataclass
+from functools import partial
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -20,6 +22,10 @@ from service.domain.schemas import (
     Place,
     PlanPublic,
     PlanRequest,
+    ReachablePublic,
+    ReachableRequest,
+    TablePublic,
+    TableRequest,
 )
 from service.domain.views import MapView
 from service.exceptions import (
@@ -27,16 +33,22 @@ from service.exceptions import (
     InvalidConstraints,
     InvalidRequest,
     MapEmpty,
+    ReachableTooLarge,
+    TableTooLarge,
     UnknownNode,
 )
 from tgng.controller import control_motor
 from tgng.planner import (
     Constraints,
     GoalField,
+    field_paths,
     goal_field,
+    goal_fields,
     no_path,
     parse_direction,
     plan,
+    plan_lower_bounds,
+    reachable_within,
 )
 
 # Avoided nodes that a request may list and still be resolved on the event loop.
@@ -221,6 +233,86 @@ def plan_route(q: Resolved) -> PlanPublic:
         activation=p.activation,
         length=p.length,
         hops=p.hops,
+    )
+
+
+def _or_none(rows: list[list[Any]], missing: Any) -> list[list[Any]]:
+    """``rows`` with every ``missing`` value (inf, or -1 hops) replaced by None."""
+    return [[None if x == missing else x for x in row] for row in rows]
+
+
+def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
+    """/plan's cost, length and hops from every source to every target: one goal field per
+    target (cached as /plan caches it), walked from every source."""
+    cells = len(body.sources) * len(body.targets)
+    if cells > max_cells:
+        raise TableTooLarge(len(body.sources), len(body.targets), max_cells)
+    places: list[tuple[Place | list[float], str]] = [
+        (p, f"sources[{i}]") for i, p in enumerate(body.sources)
+    ]
+    places += [(p, f"targets[{i}]") for i, p in enumerate(body.targets)]
+    nodes = resolve(view, places)
+    sources, targets = nodes[: len(body.sources)], nodes[len(body.sources) :]
+    constraints = to_constraints(view, body.constraints)
+    keys = {t: _activation_key(t, constraints, body.gamma) for t in targets}
+    missing = sorted(t for t, key in keys.items() if not view.has(key))
+    # The fields not cached yet in one batch; cached() keeps one per key however many ask
+    # (and computes one afresh if it was evicted since has() was asked).
+    batch = goal_fields(view.graph, missing, constraints, gamma=body.gamma)
+    fresh = dict(zip(missing, batch, strict=True))
+
+    def compute(target: int) -> GoalField:
+        found = fresh.get(target)
+        return found or goal_field(view.graph, target, constraints, gamma=body.gamma)
+
+    fields: dict[int, GoalField] = {
+        t: view.cached(key, partial(compute, t)) for t, key in keys.items()
+    }
+    columns = [field_paths(view.graph, fields[t], sources, constraints) for t in targets]
+    cost = np.column_stack([c.cost for c in columns])
+    length = np.column_stack([c.length for c in columns])
+    hops = np.column_stack([c.hops for c in columns])
+    return TablePublic.model_construct(
+        version=view.version,
+        source_nodes=sources,
+        target_nodes=targets,
+        cost=_or_none(cost.tolist(), math.inf),
+        length=_or_none(length.tolist(), math.inf),
+        hops=_or_none(hops.tolist(), -1),
+    )
+
+
+def reachable(view: MapView, body: ReachableRequest, max_nodes: int) -> ReachablePublic:
+    """Every node whose /plan from the start costs (or is long) at most the bound."""
+    (start,) = resolve(view, [(body.start, "start")])
+    constraints = to_constraints(view, body.constraints)
+    graph = view.graph
+    bounds = plan_lower_bounds(graph, start, constraints, gamma=body.gamma)
+    if body.max_cost is not None:
+        lower, bound = bounds[0], body.max_cost
+    else:
+        assert body.max_length is not None, "exactly one bound (ReachableRequest._exactly_one)"
+        lower, bound = bounds[1], body.max_length
+    candidates = int(np.count_nonzero(lower <= bound * (1 + 1e-9)))
+    if candidates > max_nodes:
+        raise ReachableTooLarge(candidates, max_nodes)
+    r = reachable_within(
+        graph,
+        start,
+        constraints,
+        gamma=body.gamma,
+        max_cost=body.max_cost,
+        max_length=body.max_length,
+        bounds=bounds,
+    )
+    return ReachablePublic.model_construct(
+        version=view.version,
+        start_node=start,
+        nodes=r.nodes.tolist(),
+        cost=r.cost.tolist(),
+        length=r.length.tolist(),
+        hops=r.hops.tolist(),
+        prototypes=graph.nodes[r.nodes].tolist(),
     )
 
 

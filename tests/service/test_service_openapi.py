@@ -18,8 +18,12 @@ EXPECTED_OPERATIONS = {
     "locate",
     "plan",
     "act",
+    "table",
+    "reachable",
+    "render_map",
     "read_snapshot",
     "import_map",
+    "render_map",
 }
 
 

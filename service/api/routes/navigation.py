@@ -1,4 +1,5 @@
-"""Reading the map: locate a reading, plan a path, take one control step.
+"""Reading the map: locate a reading, plan a path, take one control step; whole-map tables and
+reachable sets.
 
 This is the hot path (an agent asks at every step), so its routes read and answer bytes with
 :mod:`service.api.bodies` and take the map views and settings by :func:`service.api.deps.resolve`
@@ -22,10 +23,14 @@ from service.domain.schemas import (
     LocateResult,
     PlanPublic,
     PlanRequest,
+    ReachablePublic,
+    ReachableRequest,
+    TablePublic,
+    TableRequest,
 )
 from service.domain.views import MapView
 
-Body = TypeVar("Body", LocateRequest, PlanRequest, ActRequest)
+Body = TypeVar("Body", LocateRequest, PlanRequest, ActRequest, TableRequest, ReachableRequest)
 
 router = APIRouter(prefix="/v1/maps", tags=["navigation"])
 
@@ -38,7 +43,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 # The bodies are parsed by service.api.bodies; these keep their schemas in the spec.
-OPENAPI_MODELS = (LocateRequest, PlanRequest, ActRequest)
+OPENAPI_MODELS = (LocateRequest, PlanRequest, ActRequest, TableRequest, ReachableRequest)
 
 
 async def _read(request: Request, map_id: int, model: type[Body]) -> tuple[MapView, Body]:
@@ -99,3 +104,40 @@ async def act(map_id: MapId, request: Request) -> Response:
     """The motor vector to execute next from where the sensor says the agent is."""
     view, body = await _read(request, map_id, ActRequest)
     return respond(await _answer(planning.act, view, body))
+
+
+_WHOLE_MAP_ERRORS: dict[int | str, dict[str, Any]] = {
+    **_ERRORS,
+    status.HTTP_413_CONTENT_TOO_LARGE: {
+        "description": "More cells (table_too_large) or candidate nodes (reachable_too_large) "
+        "than the settings allow"
+    },
+    status.HTTP_422_UNPROCESSABLE_CONTENT: {"description": "Invalid request or unknown node"},
+}
+
+
+@router.post(
+    "/{map_id}/table",
+    response_model=TablePublic,
+    responses=_WHOLE_MAP_ERRORS,
+    openapi_extra=openapi_body(TableRequest),
+)
+async def table(map_id: MapId, request: Request) -> Response:
+    """/plan's cost, length and hops from every source to every target (null: no path)."""
+    view, body = await _read(request, map_id, TableRequest)
+    settings = await resolve(request, get_app_settings)
+    return respond(await run_in_threadpool(planning.table, view, body, settings.max_table_cells))
+
+
+@router.post(
+    "/{map_id}/reachable",
+    response_model=ReachablePublic,
+    responses=_WHOLE_MAP_ERRORS,
+    openapi_extra=openapi_body(ReachableRequest),
+)
+async def reachable(map_id: MapId, request: Request) -> Response:
+    """Every node whose /plan from the start costs (or is long) at most the bound."""
+    view, body = await _read(request, map_id, ReachableRequest)
+    settings = await resolve(request, get_app_settings)
+    limit = settings.max_reachable_nodes
+    return respond(await run_in_threadpool(planning.reachable, view, body, limit))
