@@ -23,7 +23,6 @@ EXPECTED_OPERATIONS = {
     "render_map",
     "read_snapshot",
     "import_map",
-    "render_map",
 }
 
 
