@@ -145,6 +145,20 @@ def test_page_plans_what_plan_plans_and_follows_growth(page: Any, live_url: str)
         assert f"length {expected['length']:.2f}" in summary
         assert page.locator("#error").is_hidden()
 
+        # The reachable set from the start within a cost: /reachable's nodes, drawn.
+        page.fill("#reachable-cost", "0.5")
+        page.locator("#reachable-on").check()
+        # (a longer wait: the first query of a fresh server may compile its kernel)
+        page.wait_for_selector("#reachable-layer[data-nodes]", state="attached", timeout=30_000)
+        body = {"start": {"node": start}, "max_cost": 0.5, "constraints": {}}
+        reach = http.post(f"/v1/maps/{map_id}/reachable", json=body).json()
+        assert 1 < len(reach["nodes"]) < len(nodes)
+        layer = page.locator("#reachable-layer")
+        assert layer.get_attribute("data-nodes") == ",".join(map(str, reach["nodes"]))
+        assert layer.locator("circle.reach").count() == len(reach["nodes"])
+        summary = page.locator("#reachable-summary").inner_text()
+        assert summary == f"{len(reach['nodes'])} nodes within cost 0.5"
+
         # A direction penalty: the page asks again and draws the new answer.
         page.locator('input.penalty[value="+x"]').check()
         expected = _plan(http, map_id, start, goal, direction_penalties={"+x": 0.5}).json()
@@ -233,6 +247,7 @@ def test_page_shows_problems_and_sends_the_key(
     page.wait_for_selector("#error:has-text('unauthorized')")
     assert "enter an API key" in page.locator("#error").inner_text()
     assert page.locator("#maps tbody tr").count() == 0
+    _screenshot(page, "web-no-key.png")
 
     page.fill("#api-key", token)
     page.click("#key-save")
