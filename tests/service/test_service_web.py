@@ -161,7 +161,9 @@ def test_page_plans_what_plan_plans_and_follows_growth(page: Any, live_url: str)
 
         # A direction penalty: the page asks again and draws the new answer.
         page.locator('input.penalty[value="+x"]').check()
-        expected = _plan(http, map_id, start, goal, direction_penalties={"+x": 0.5}).json()
+        penalised = _plan(http, map_id, start, goal, direction_penalties={"+x": 0.5}).json()
+        assert penalised["nodes"] != expected["nodes"]  # so the page must have sent it
+        expected = penalised
         page.wait_for_function(
             "nodes => document.querySelector('#plan-path')?.dataset.nodes === nodes",
             arg=",".join(map(str, expected["nodes"])),
