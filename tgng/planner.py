@@ -776,7 +776,10 @@ def field_paths(graph: SensorimotorGraph, field: GoalField,
     if sources is None:
         src = np.arange(graph.n_nodes, dtype=np.int64)
     else:
-        src = np.array([_check_node(graph, s, "start") for s in sources], dtype=np.int64)
+        src = np.asarray(sources, dtype=np.int64).reshape(-1)
+        outside = (src < 0) | (src >= graph.n_nodes)
+        if outside.any():
+            _check_node(graph, int(src[outside][0]), "start")
     blocked = np.zeros(graph.n_nodes, dtype=np.bool_)
     if constraints and constraints.avoid_nodes:
         blocked[[n for n in constraints.avoid_nodes if 0 <= n < graph.n_nodes]] = True

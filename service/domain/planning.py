@@ -236,9 +236,12 @@ def plan_route(q: Resolved) -> PlanPublic:
     )
 
 
-def _or_none(rows: list[list[Any]], missing: Any) -> list[list[Any]]:
-    """``rows`` with every ``missing`` value (inf, or -1 hops) replaced by None."""
-    return [[None if x == missing else x for x in row] for row in rows]
+def _or_none(matrix: np.ndarray, missing: float) -> list[list[Any]]:
+    """``matrix`` as lists, with every ``missing`` value (inf, or -1 hops) as None."""
+    cells = matrix.astype(object)
+    cells[matrix == missing] = None
+    rows: list[list[Any]] = cells.tolist()
+    return rows
 
 
 def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
@@ -268,7 +271,8 @@ def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
     fields: dict[int, GoalField] = {
         t: view.cached(key, partial(compute, t)) for t, key in keys.items()
     }
-    columns = [field_paths(view.graph, fields[t], sources, constraints) for t in targets]
+    starts = np.array(sources, dtype=np.int64)
+    columns = [field_paths(view.graph, fields[t], starts, constraints) for t in targets]
     cost = np.column_stack([c.cost for c in columns])
     length = np.column_stack([c.length for c in columns])
     hops = np.column_stack([c.hops for c in columns])
@@ -276,9 +280,9 @@ def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
         version=view.version,
         source_nodes=sources,
         target_nodes=targets,
-        cost=_or_none(cost.tolist(), math.inf),
-        length=_or_none(length.tolist(), math.inf),
-        hops=_or_none(hops.tolist(), -1),
+        cost=_or_none(cost, math.inf),
+        length=_or_none(length, math.inf),
+        hops=_or_none(hops, -1),
     )
 
 
