@@ -364,3 +364,32 @@ def test_on_a_terminal_a_progress_bar_is_shown(tmp_path):
         os.close(leader)
     assert done.returncode == 0
     assert b"learning" in shown and b"100%" in shown
+
+
+def test_render_command_highlights_the_reachable_set(tmp_path):
+    from tgng.cli import main
+    from tgng.planner import reachable_within
+
+    state = small_state()
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(state.to_json()))
+    out = tmp_path / "r.svg"
+    assert main(["render", str(path), "--start", "0", "--max-cost", "0.2", "-o", str(out)]) == 0
+    want = reachable_within(SensorimotorGraph.from_state(state), 0, max_cost=0.2).nodes
+    circles = group(parse(out.read_text()), "nodes").findall("svg:circle", NS)
+    highlighted = {int(c.get("data-node")) for c in circles if c.get("fill") == "#1f77b4"}
+    assert highlighted == set(want.tolist()) and 0 < len(highlighted) < 4
+
+
+def test_large_maps_without_2d_prototypes_get_the_spectral_layout():
+    n = 450  # beyond SPRING_MAX_NODES: a ring of 3-D readings
+    nodes = np.column_stack([np.cos(np.arange(n)), np.sin(np.arange(n)), np.arange(n) / n])
+    edges = np.column_stack([np.arange(n), (np.arange(n) + 1) % n])
+    state = TGNGState(params={}, sensor_dim=3, motor_dim=2, nodes=nodes,
+                      edge_ids=np.arange(n), edges=edges, experience=np.ones((n, 2)),
+                      motors=np.zeros((n, 2, 2)), age=np.zeros(n), next_edge_id=n)
+    emb = embed(state)
+    assert emb.kind == "spectral" and np.isfinite(emb.positions).all()
+    assert len(np.unique(emb.positions.round(6), axis=0)) == n
+    texts = [t.text for t in parse(render_svg(state)).iter(f"{{{NS['svg']}}}text")]
+    assert any("spectral_layout" in (t or "") for t in texts)

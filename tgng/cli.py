@@ -508,11 +508,13 @@ def cmd_render(args: argparse.Namespace) -> int:
         options["embedding"] = render.embed(graph, positions=positions)
     constraints = Constraints(dict(args.penalty), frozenset(args.avoid_node), args.effort)
     heading = name or "learned map"
-    if args.start is not None and args.goal is None:
-        raise CLIError("--start needs a --goal", 2)
+    if args.start is not None and args.goal is None and args.max_cost is None:
+        raise CLIError("--start needs a --goal (or --max-cost)", 2)
+    if args.max_cost is not None and args.start is None:
+        raise CLIError("--max-cost needs a --start", 2)
     if args.value and args.goal is None:
         raise CLIError("--value activation needs a --goal", 2)
-    if graph.n_nodes == 0 and args.goal is not None:
+    if graph.n_nodes == 0 and (args.goal is not None or args.start is not None):
         raise CLIError("the map has no nodes yet: nothing to plan on")
     if args.goal is not None:
         goal = _place(graph, args.goal, "goal")
@@ -530,6 +532,14 @@ def cmd_render(args: argparse.Namespace) -> int:
             penalties = ", ".join(f"{k}={v:g}" for k, v in args.penalty)
             heading += (f" — plan cost {p.cost:.2f}, length {p.length:.1f}"
                         + (f" ({penalties})" if penalties else ""))
+    if args.max_cost is not None:
+        from tgng.planner import reachable_within
+
+        start = _place(graph, args.start, "start")
+        found = reachable_within(graph, start, constraints, gamma=args.gamma,
+                                 max_cost=args.max_cost)
+        options["reachable"] = found.nodes
+        heading += f" — {len(found.nodes):,} nodes within cost {args.max_cost:g}"
     options["title"] = args.title or heading
     try:
         if kind == ".svg":
@@ -595,6 +605,9 @@ def add_render_parser(sub: Any) -> None:
                    help="effort per unit of motor norm (default: 0)")
     q.add_argument("--gamma", type=number(0, 1), default=GAMMA,
                    help=f"propagation factor gamma (default: {GAMMA})")
+    q.add_argument("--max-cost", type=number(0, low_closed=True), default=None,
+                   help="highlight the nodes whose plan from --start costs at most this "
+                        "(the reachable set of POST /reachable)")
     q.add_argument("--value", choices=("activation",), default=None,
                    help="colour nodes by the goal activation (needs --goal)")
     q.add_argument("--title", default=None, help="the heading (default: the map and its plan)")
