@@ -18,6 +18,20 @@ if TYPE_CHECKING:
 __all__ = ["SensorimotorGraph"]
 
 
+def _unique_pairs(edges: np.ndarray) -> bool:
+    """Whether no two rows of an (E, 2) int64 array join the same pair of nodes (either
+    order): by one sorted int64 key per pair where the ids allow it (a tenth of the time of
+    ``np.unique`` over rows), else by ``np.unique``."""
+    if not len(edges):
+        return True
+    lo, hi = edges.min(axis=1), edges.max(axis=1)
+    if lo.min() >= 0 and hi.max() < 2**31:
+        keys = np.sort(lo * np.int64(2**31) + hi)
+        return not bool((keys[1:] == keys[:-1]).any())
+    pairs = np.stack([lo, hi], axis=1)
+    return len(np.unique(pairs, axis=0)) == len(pairs)
+
+
 @dataclass(frozen=True, eq=False)
 class SensorimotorGraph:
     """Traversable directed edges of a TGNG map in compressed sparse row form.
@@ -73,8 +87,7 @@ class SensorimotorGraph:
         experience = np.asarray(experience, dtype=np.float64).reshape(-1, 2)
         motors = np.asarray(motors, dtype=np.float64)
         m = motors.shape[-1] if motors.ndim == 3 else 0
-        pairs = np.sort(edges, axis=1)
-        if len(np.unique(pairs, axis=0)) != len(pairs):
+        if not _unique_pairs(edges):
             raise ValueError("edges must be unique: one row per pair of nodes")
         src = np.concatenate([edges[:, 0], edges[:, 1]])
         dst = np.concatenate([edges[:, 1], edges[:, 0]])
