@@ -630,14 +630,8 @@ class TGNG:
         model._exp[:E] = state.experience
         model._mv[:E] = state.motors
         model._age[:E] = state.age
-        # Adjacency in edge-creation order, as the kernel keeps it.
-        for e, (u, v) in enumerate(edges.tolist()):
-            model._adj[u, model._degree[u]] = v
-            model._adj_edge[u, model._degree[u]] = e
-            model._degree[u] += 1
-            model._adj[v, model._degree[v]] = u
-            model._adj_edge[v, model._degree[v]] = e
-            model._degree[v] += 1
+        _fill_adjacency(edges, degree, model._adj, model._adj_edge)
+        model._degree[:N] = degree
         model._counts[:] = (N, E, state.next_edge_id)
         model._scalars[:] = (state.error, state.input_change, state.n_changes)
         model._prev[:] = (state.previous_winner, state.n_steps)
@@ -660,3 +654,31 @@ class TGNG:
 
         return Tags(estimator_type=None, target_tags=TargetTags(required=True),
                     transformer_tags=None, regressor_tags=None, classifier_tags=None)
+
+
+def _fill_adjacency(edges: np.ndarray, degree: np.ndarray, adj: np.ndarray,
+                    adj_edge: np.ndarray) -> None:
+    """Each node's neighbours and edge slots in edge-creation order, as the kernel keeps them.
+
+    Row ``u`` of ``adj`` / ``adj_edge`` gets, for every edge ``e = [u, v]`` or ``[v, u]`` in
+    order, ``v`` and ``e``: what adding the edges one after the other gives, by one stable sort
+    of the edges' ends instead of a Python loop over the edges.
+
+    Parameters
+    ----------
+    edges : ndarray of int64, shape (E, 2)
+    degree : ndarray of int64, shape (N,)
+        Edges per node (``np.bincount(edges.ravel(), minlength=N)``).
+    adj, adj_edge : ndarray of int64, shape (>= N, >= degree.max())
+        Filled in place (the slots beyond each node's degree are left as they are).
+    """
+    if not len(edges):
+        return
+    node = edges.ravel()  # u0, v0, u1, v1, ...: each edge's ends in the loop's order
+    other = edges[:, ::-1].ravel()
+    order = np.argsort(node, kind="stable")
+    first = np.zeros(len(degree), dtype=np.int64)
+    np.cumsum(degree[:-1], out=first[1:])
+    slot = np.arange(len(node)) - np.repeat(first, degree)
+    adj[node[order], slot] = other[order]
+    adj_edge[node[order], slot] = order // 2
