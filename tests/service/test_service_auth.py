@@ -176,13 +176,16 @@ def test_verified_keys_are_cached_and_revocation_propagates_within_the_ttl(
     auth = client.app.state.auth  # type: ignore[attr-defined]
     lookups = []
     verify = auth.lookup
-    auth.lookup = lambda t: lookups.append(t) or verify(t)
+    auth.lookup = lambda t: lookups.append(time.monotonic()) or verify(t)
     map_id = _map_with_nodes(client, bearer(make_key(auth_settings, "write")[1]))
     lookups.clear()
     for _ in range(20):  # the hot path: no database round trip for a cached key
         r = client.post(f"/v1/maps/{map_id}/plan", json=PLAN, headers=bearer(token))
         assert r.status_code == 200
-    assert len(lookups) == 1
+    # One lookup per cache lifetime at most (one in all, unless a loaded machine made the 20
+    # plans outlast it): a key is never looked up again while its verification is cached.
+    ttl = auth_settings.auth_cache_ttl_s
+    assert lookups and all(b - a >= ttl for a, b in zip(lookups, lookups[1:], strict=False))
     revoke(auth_settings, str(key_id))
     time.sleep(0.35)
     r = client.post(f"/v1/maps/{map_id}/plan", json=PLAN, headers=bearer(token))
