@@ -337,6 +337,8 @@ def _tgng(args: list[str], **kw) -> subprocess.CompletedProcess:
 
 def test_long_commands_print_no_progress_into_a_pipe(tmp_path):
     for args in (["evaluate", "--maze", "empty", "--steps", "3000", "--seeds", "2"],
+                 ["experiment", "fig3", "--seeds", "2", "--scale", "0.002", "--no-plot",
+                  "--out", str(tmp_path / "results")],
                  ["render", "--explore", "empty", "--steps", "30000", "-o",
                   str(tmp_path / "e.svg")]):
         done = _tgng(args, capture_output=True)  # stdout and stderr are pipes, not terminals
