@@ -25,6 +25,10 @@ GARBAGE = [
     b'{"observations": [null, 1, "x", [], {}]}',
     b'{"observations": [{"sensor": [[0, 0]], "motor": [0, 0]}]}',
     b'{"name": "x", "sensor_dim": 99999999999}',
+    b'{"sources": [{"node": 99999999999999999999999}], "targets": [{"node": 0}]}',
+    b'{"sources": [{"sensor": [1e999, 0]}], "targets": [[]], "gamma": -1}',
+    b'{"start": {"node": 0}, "max_cost": 1e999}',
+    b'{"start": {"node": 0}, "max_length": -0.0, "constraints": {"avoid_nodes": [-1]}}',
     json.dumps({"directed": True, "graph": {"format": "tgng-map", "format_version": 1}}).encode(),
 ]
 CONTENT_TYPES = ["application/json", "application/x-ndjson", "text/plain", ""]
@@ -42,6 +46,8 @@ def paths(client: TestClient) -> list[tuple[str, str]]:
         ("POST", f"/v1/maps/{map_id}/locate"),
         ("POST", f"/v1/maps/{map_id}/plan"),
         ("POST", f"/v1/maps/{map_id}/act"),
+        ("POST", f"/v1/maps/{map_id}/table"),
+        ("POST", f"/v1/maps/{map_id}/reachable"),
         ("GET", f"/v1/maps/{map_id}/snapshot?format=nope"),
         ("POST", f"/v1/maps/{map_id}/observations?expected_steps=-3"),
         ("POST", f"/v1/maps/{map_id}/observations?expected_steps=abc"),
