@@ -19,7 +19,7 @@ from service.config import Settings, get_settings
 from service.domain.auth import Authenticator, RateLimiter, required_scope
 from service.domain.learning import LearnerCache, warm_up
 from service.domain.views import ViewCache
-from service.errors import install_error_handlers
+from service.errors import PROBLEM_JSON, install_error_handlers
 from service.storage import db, keys
 
 DESCRIPTION = (
@@ -45,6 +45,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
             schemas.update(schema.pop("$defs", {}))
             schemas[model.__name__] = schema
         _declare_security(spec)
+        _declare_problems(spec)
         app.openapi_schema = spec
     return app.openapi_schema
 
@@ -80,6 +81,38 @@ def _declare_security(spec: dict[str, Any]) -> None:
             responses = operation.setdefault("responses", {})
             for code, response in _AUTH_RESPONSES.items():
                 responses.setdefault(code, response)
+
+
+PROBLEM_SCHEMA: dict[str, Any] = {
+    "title": "Problem",
+    "description": "RFC 9457 problem details; clients switch on the stable `code`. Some "
+    "problems carry more members (service.errors.PROBLEMS), such as `errors` (422 "
+    "invalid_request), `line` (an observation) or `retry_after`.",
+    "type": "object",
+    "required": ["type", "title", "status", "detail", "code"],
+    "properties": {
+        "type": {"type": "string"},
+        "title": {"type": "string"},
+        "status": {"type": "integer"},
+        "detail": {"type": "string"},
+        "code": {"type": "string"},
+    },
+}
+_PROBLEM_CONTENT = {PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}}
+
+
+def _declare_problems(spec: dict[str, Any]) -> None:
+    """Every error answer as it is sent, application/problem+json (FastAPI's default declares
+    its 422 as application/json), and the 404 of every route on one map."""
+    spec["components"]["schemas"]["Problem"] = PROBLEM_SCHEMA
+    for path, operations in spec["paths"].items():
+        for operation in operations.values():
+            responses = operation.setdefault("responses", {})
+            if "{map_id}" in path:
+                responses.setdefault("404", {"description": "No map has this id (map_not_found)"})
+            for code, response in list(responses.items()):
+                if code.isdigit() and int(code) >= 400:
+                    responses[code] = {**response, "content": _PROBLEM_CONTENT}
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
