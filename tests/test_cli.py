@@ -360,12 +360,12 @@ def test_experiments_are_listed_in_figure_order_and_run_in_their_own(capsys):
         main(["experiment", "--help"])
     out = capsys.readouterr().out
     listing = out.split("experiments:")[1].split("positional arguments:")[0]
-    # the paper's figures in order, then `all`, then the protocol beyond the paper
-    assert re.findall(r"^  (\w+) +\S", listing, flags=re.M) == [*FIGURE_ORDER, "all",
-                                                                  "robustness"]
+    # the paper's figures in order, then `all`, then the experiments beyond the paper
+    beyond = ["robustness", "baselines", "change", "sensitivity"]
+    assert re.findall(r"^  (\w+) +\S", listing, flags=re.M) == [*FIGURE_ORDER, "all", *beyond]
     _, line = _fails(["experiment", "fig11"], capsys)  # the NAME choices, in the same order
     assert re.findall(r"'(\w+)'", line.split("choose from")[1]) == [*FIGURE_ORDER, "all",
-                                                                     "robustness"]
+                                                                     *beyond]
     # `all` runs them in the dict's order: the x,y-only experiments first (unchanged)
     assert list(EXPERIMENTS) == ["fig3", "fig4", "fig8", "fig9", "fig5", "table1", "fig6",
                                  "fig7", "fig10", "auto"]
