@@ -61,7 +61,10 @@ class Settings(BaseSettings):
         "bound may take in (413 reachable_too_large past it).",
     )
     plan_cache_size: int = Field(
-        256, ge=0, description="Goal activations kept per map version for /act and /plan."
+        256,
+        ge=0,
+        description="Goal activations kept per map version for /act and /plan (fewer on a "
+        "map so large that they would take more than 256 MB).",
     )
     sqlite_busy_timeout_s: float = Field(
         60.0, gt=0, description="How long a SQLite writer waits for the write lock."

@@ -112,12 +112,27 @@ class MapView:
         return value
 
 
+# A cached goal field holds three arrays of a value per node and, once a plan walked it, two
+# lists of Python ints: about this many bytes per node. The goal fields a view keeps take at
+# most PLAN_CACHE_BYTES (at 96,000 nodes, 100 fields took a worker from 290 MB to 1,280 MB).
+GOAL_FIELD_BYTES_PER_NODE = 104
+PLAN_CACHE_BYTES = 256 << 20
+
+
+def plan_cache_entries(cache_size: int, n_nodes: int) -> int:
+    """How many goal fields a view of ``n_nodes`` nodes keeps: ``cache_size``, fewer where
+    that many would pass :data:`PLAN_CACHE_BYTES` (but one, unless ``cache_size`` is 0)."""
+    fit = PLAN_CACHE_BYTES // max(1, n_nodes * GOAL_FIELD_BYTES_PER_NODE)
+    return min(cache_size, max(1, fit))
+
+
 def build_view(map_id: int, version: int, state: TGNGState, cache_size: int = 256) -> MapView:
     """A view of one learner state."""
     graph = SensorimotorGraph.from_state(state)
     nodes = np.asarray(graph.nodes, dtype=np.float64)
     tree = cKDTree(nodes) if len(nodes) else None
-    return MapView(map_id, version, state.sensor_dim, state.motor_dim, graph, tree, cache_size)
+    entries = plan_cache_entries(cache_size, len(nodes))
+    return MapView(map_id, version, state.sensor_dim, state.motor_dim, graph, tree, entries)
 
 
 class ViewCache:
