@@ -386,3 +386,28 @@ def test_reachable_within_equals_plan_from_every_start(small_map, constraints, g
                     assert (c, ln, h) == plans[v]
                 assert list(zip(r.cost, r.nodes, strict=True)) == sorted(
                     zip(r.cost, r.nodes, strict=True))
+
+
+def test_goal_field_equals_dijkstra_on_the_scipy_matrix_bit_for_bit():
+    # The planner's cached reversed graph and its breadth-first search for uniform weights give
+    # the very floats of scipy's Dijkstra on the matrix built from COO, with and without
+    # constraints that cut edges or make weights differ.
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from tgng.planner import propagation_factors
+
+    traj = explore("teleport", 30_000, seed=4)
+    g = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).graph()
+    for constraints in (None, Constraints(avoid_nodes=range(0, g.n_nodes, 5)),
+                        Constraints({"+x": 0.5})):
+        factor = propagation_factors(g, constraints)
+        keep = factor > 0
+        rev = csr_matrix((-np.log(factor[keep]), (g.indices[keep], g.sources[keep])),
+                         shape=(g.n_nodes, g.n_nodes))
+        for goal in (1, g.n_nodes // 2, g.n_nodes - 1):
+            if constraints and goal in constraints.avoid_nodes:
+                continue
+            expected = np.exp(-dijkstra(rev, directed=True, indices=[goal])[0])
+            got = goal_activation(g, goal, constraints)
+            assert got.tobytes() == expected.tobytes()

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from service.domain.views import MapView
+from service.domain.views import PLAN_CACHE_BYTES, MapView, plan_cache_entries
 
 
 def _view(cache_size: int = 4) -> MapView:
@@ -87,3 +87,11 @@ def test_least_recently_used_keys_go_first() -> None:
     view.cached("a", pytest.fail)  # a hit: "a" becomes the most recent
     view.cached("c", lambda: "c")
     assert (view.has("a"), view.has("b"), view.has("c")) == (True, False, True)
+
+
+def test_cache_of_a_large_map_is_bounded_in_bytes():
+    # A goal field takes ~104 bytes per node: a large map's view keeps fewer than the setting.
+    assert plan_cache_entries(256, 1_000) == 256
+    assert plan_cache_entries(256, 96_000) == PLAN_CACHE_BYTES // (96_000 * 104) == 26
+    assert plan_cache_entries(256, 10**8) == 1
+    assert plan_cache_entries(0, 96_000) == 0
