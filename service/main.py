@@ -103,13 +103,17 @@ _PROBLEM_CONTENT = {PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Prob
 
 def _declare_problems(spec: dict[str, Any]) -> None:
     """Every error answer as it is sent, application/problem+json (FastAPI's default declares
-    its 422 as application/json), and the 404 of every route on one map."""
+    its 422 as application/json), the 404 of every route on one map and the 400 of every
+    route that takes a body."""
     spec["components"]["schemas"]["Problem"] = PROBLEM_SCHEMA
     for path, operations in spec["paths"].items():
         for operation in operations.values():
             responses = operation.setdefault("responses", {})
             if "{map_id}" in path:
                 responses.setdefault("404", {"description": "No map has this id (map_not_found)"})
+            if "requestBody" in operation:
+                responses.setdefault("400", {"description": "The body is not strict JSON "
+                                             "(malformed_json)"})
             for code, response in list(responses.items()):
                 if code.isdigit() and int(code) >= 400:
                     responses[code] = {**response, "content": _PROBLEM_CONTENT}

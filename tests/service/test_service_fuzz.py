@@ -13,9 +13,11 @@ derives about 100 more per operation from the schemas' bounds, types and require
 phases together, about 2,800 per backend; docs/reliability.md).
 """
 
+import json
 import os
 from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -76,3 +78,29 @@ def test_the_spec_holds_for_generated_requests(
     CASES[backend] += 1
     response = case.call(base_url=fuzz_url, timeout=60)
     case.validate_response(response, checks=CHECKS)
+
+
+def test_the_spec_documents_the_404_and_400_every_route_can_answer(fuzz_url: str) -> None:
+    # Regressions of what the fuzzing found: a route on an unknown map answered an
+    # undocumented 404, a body that is not JSON an undocumented 400, and errors came as
+    # application/problem+json where the spec said application/json or nothing.
+    spec = json.loads(Path(OPENAPI_PATH).read_text())
+    tried = 0
+    with httpx.Client(base_url=fuzz_url, timeout=60) as c:
+        for path, operations in spec["paths"].items():
+            for method, operation in operations.items():
+                url = path.replace("{map_id}", "2147483647")
+                answers = []
+                if "{map_id}" in path:
+                    answers.append(("404", c.request(method, url, json={})))
+                if "requestBody" in operation:
+                    answers.append(("400", c.request(
+                        method, path.replace("{map_id}", "1"), content=b"\x00",
+                        headers={"content-type": "application/json"})))
+                for status, r in answers:
+                    assert str(r.status_code) == status, (method, path, r.text)
+                    assert r.headers["content-type"] == "application/problem+json"
+                    documented = operation["responses"][status]["content"]
+                    assert list(documented) == ["application/problem+json"]
+                    tried += 1
+    assert tried >= 18  # 10 routes on one map, 8 that take a body
