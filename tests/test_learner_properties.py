@@ -251,3 +251,15 @@ def test_a_step_count_past_64_bits_is_refused(stream: dict[str, Any], extra: int
     restored.partial_fit(more[:-1], moves[:-1])
     assert restored.get_state().n_steps == MAX_COUNT
     check_state(restored.get_state())
+
+
+def test_a_mean_of_motors_at_the_bound_stays_within_it() -> None:
+    # Found by the long run of the property above: 74 motors of 1e150 on one edge averaged
+    # (eq. 2, first case) to 1.0000000000000002e150, beyond MAX_VALUE, so validate() refused the
+    # state a valid stream had made (an ingest of valid observations answered 422).
+    sensors = np.array([[0.0], [1.0]] * 100)
+    motors = np.full((200, 1), MAX_VALUE)
+    model = TGNG(theta=0.4, delta=1.0, beta_m=0.01).partial_fit(sensors, motors)
+    state = model.get_state()
+    check_state(state)
+    assert state.experience.min() >= 74  # past the 74th update of each direction

@@ -98,14 +98,18 @@ def mam_update(exp, mv, e, side, motor, frac, beta_m):
     w = min(exp, 1/beta_m), so the two branches join without a jump.
     """
     e_ij = exp[e, side]
-    if e_ij < 1.0 / beta_m:
-        # eq. 2, first case: mv <- (exp mv + m frac) / (exp + frac)
-        for k in range(motor.shape[0]):
-            mv[e, side, k] = (e_ij * mv[e, side, k] + motor[k] * frac) / (e_ij + frac)
-    else:
-        # eq. 2, second case: mv <- (mv + m beta_m frac) / (1 + beta_m frac)
-        for k in range(motor.shape[0]):
-            mv[e, side, k] = (mv[e, side, k] + motor[k] * beta_m * frac) / (1.0 + beta_m * frac)
+    first = e_ij < 1.0 / beta_m
+    for k in range(motor.shape[0]):
+        old, m = mv[e, side, k], motor[k]
+        if first:
+            # eq. 2, first case: mv <- (exp mv + m frac) / (exp + frac)
+            v = (e_ij * old + m * frac) / (e_ij + frac)
+        else:
+            # eq. 2, second case: mv <- (mv + m beta_m frac) / (1 + beta_m frac)
+            v = (old + m * beta_m * frac) / (1.0 + beta_m * frac)
+        # A weighted mean lies between its two values; rounding could step one ulp past them
+        # (74 motors of 1e150 averaged to 1.0000000000000002e150, beyond MAX_VALUE).
+        mv[e, side, k] = min(max(v, min(old, m)), max(old, m))
     # exp counts the update fractions received.
     exp[e, side] = e_ij + frac
 
