@@ -87,6 +87,7 @@ def test_the_spec_documents_the_404_and_400_every_route_can_answer(fuzz_url: str
     spec = json.loads(Path(OPENAPI_PATH).read_text())
     tried = 0
     with httpx.Client(base_url=fuzz_url, timeout=60) as c:
+        own = new_map(c, "own")  # the fuzzing may have deleted maps 1 and 2
         for path, operations in spec["paths"].items():
             for method, operation in operations.items():
                 url = path.replace("{map_id}", "2147483647")
@@ -95,7 +96,7 @@ def test_the_spec_documents_the_404_and_400_every_route_can_answer(fuzz_url: str
                     answers.append(("404", c.request(method, url, json={})))
                 if "requestBody" in operation:
                     answers.append(("400", c.request(
-                        method, path.replace("{map_id}", "1"), content=b"\x00",
+                        method, path.replace("{map_id}", str(own)), content=b"\x00",
                         headers={"content-type": "application/json"})))
                 for status, r in answers:
                     assert str(r.status_code) == status, (method, path, r.text)
