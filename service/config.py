@@ -60,6 +60,12 @@ class Settings(BaseSettings):
         description="Most candidate nodes (each a goal field of its own) that one /reachable "
         "bound may take in (413 reachable_too_large past it).",
     )
+    max_render_nodes: int = Field(
+        20_000,
+        ge=1,
+        description="Most nodes of a map that GET /render.svg draws "
+        "(413 render_too_large past it).",
+    )
     plan_cache_size: int = Field(
         256,
         ge=0,
