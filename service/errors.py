@@ -31,6 +31,7 @@ from service.exceptions import (
     Overloaded,
     RateLimited,
     ReachableTooLarge,
+    RenderTooLarge,
     StepsMismatch,
     TableTooLarge,
     TooManyNodes,
@@ -96,6 +97,7 @@ PROBLEMS: dict[type[Exception], Problem] = {
     ReachableTooLarge: Problem(
         413, "reachable_too_large", "Reachable too large", ("candidates", "limit")
     ),
+    RenderTooLarge: Problem(413, "render_too_large", "Render too large", ("nodes", "limit")),
     DegreeTooLarge: Problem(
         422, "degree_too_large", "Degree too large", ("node", "degree", "limit")
     ),

@@ -115,6 +115,18 @@ class ReachableTooLarge(ServiceError):
         self.limit = limit
 
 
+class RenderTooLarge(ServiceError):
+    """A /render.svg of a map of more than ``limit`` nodes."""
+
+    def __init__(self, nodes: int, limit: int) -> None:
+        super().__init__(
+            f"the map has {nodes} nodes; at most {limit} are drawn per request "
+            "(use the snapshot instead)"
+        )
+        self.nodes = nodes
+        self.limit = limit
+
+
 class DegreeTooLarge(ServiceError):
     """A map (imported, or as an ingest would leave it) with a node of more than ``limit``
     neighbours: the learner keeps a dense row of that width for every node."""
