@@ -91,13 +91,23 @@ class TooManyNodes(ServiceError):
 
 
 class TableTooLarge(ServiceError):
-    """A /table of more than ``limit`` cells (sources times targets)."""
+    """A /table of more than ``limit`` cells (sources times targets), or of more than
+    ``limit`` distinct targets (each a goal field of its own) when ``distinct`` is given."""
 
-    def __init__(self, sources: int, targets: int, limit: int) -> None:
-        super().__init__(
-            f"{sources} sources x {targets} targets is {sources * targets} cells; at most "
-            f"{limit} are accepted per request"
-        )
+    def __init__(
+        self, sources: int, targets: int, limit: int, *, distinct: int | None = None
+    ) -> None:
+        if distinct is None:
+            message = (
+                f"{sources} sources x {targets} targets is {sources * targets} cells; at most "
+                f"{limit} are accepted per request"
+            )
+        else:
+            message = (
+                f"the targets name {distinct} distinct nodes (each a goal field of its own); "
+                f"at most {limit} are accepted per request"
+            )
+        super().__init__(message)
         self.cells = sources * targets
         self.limit = limit
 
