@@ -30,8 +30,9 @@ class Settings(BaseSettings):
     max_inflated_body_bytes: int = Field(
         256 * 1024 * 1024,
         ge=1024,
-        description="Largest request body accepted once a Content-Encoding: gzip body is "
-        "inflated, in bytes (413 past it, refused while inflating).",
+        description="Largest snapshot import body accepted once a Content-Encoding: gzip body "
+        "is inflated, in bytes (413 past it, refused while inflating); every other route "
+        "inflates at most max_body_bytes.",
     )
     max_nodes_import: int = Field(
         1_000_000, ge=1, description="Most nodes accepted in an imported snapshot (413 past it)."
@@ -54,11 +55,23 @@ class Settings(BaseSettings):
         description="Most cells (sources times targets) of one /table request "
         "(413 table_too_large past it).",
     )
+    max_table_targets: int = Field(
+        100,
+        ge=1,
+        description="Most distinct target nodes (each a goal field of its own) of one /table "
+        "request (413 table_too_large past it).",
+    )
     max_reachable_nodes: int = Field(
         10_000,
         ge=1,
         description="Most candidate nodes (each a goal field of its own) that one /reachable "
         "bound may take in (413 reachable_too_large past it).",
+    )
+    max_reachable_effort_nodes: int = Field(
+        200,
+        ge=1,
+        description="Most candidate nodes of one /reachable bound when the constraints have "
+        "effort > 0, as each is then a full search (413 reachable_too_large past it).",
     )
     max_render_nodes: int = Field(
         20_000,

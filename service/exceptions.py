@@ -91,8 +91,7 @@ class TooManyNodes(ServiceError):
 
 
 class TableTooLarge(ServiceError):
-    """A /table of more than ``limit`` cells (sources times targets), or of more than
-    ``limit`` distinct targets (each a goal field of its own) when ``distinct`` is given."""
+    """A /table of more than ``limit`` cells, or (``distinct`` given) distinct targets."""
 
     def __init__(
         self, sources: int, targets: int, limit: int, *, distinct: int | None = None
