@@ -19,7 +19,7 @@ from service.config import Settings
 from service.domain import planning
 from service.domain.schemas import PlanRequest, ReachableRequest
 from service.domain.views import MapView
-from service.exceptions import InvalidRequest, UnknownLayout
+from service.exceptions import InvalidRequest, RenderTooLarge, UnknownLayout
 from tgng.render import draw, embed, to_svg
 from tgng.world import LAYOUTS, Maze
 from tgng.world.maze import GENERATED_PREFIX
@@ -28,15 +28,20 @@ router = APIRouter(prefix="/v1/maps", tags=["render"])
 
 SVG = "image/svg+xml"
 # Generated layouts up to this many blocks a side (a layout is made per request).
-MAX_LAYOUT_SIZE = 101
-_NODE = re.compile(r"^\d+$")
+MAX_LAYOUT_SIZE = 41
+# A node id: ASCII digits only, and few enough that int() takes them (a longer one is refused).
+_NODE = re.compile(r"^[0-9]{1,18}$")
+_DIGITS = re.compile(r"^[0-9]+$")
 # The drawing of each map version's nodes for maps without 2-D prototypes, in the view's cache.
 _EMBEDDING_KEY = ("render", "embedding")
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     200: {"content": {SVG: {}}, "description": "The map as SVG (X-Map-Version: its version)."},
     409: {"description": "A start or goal on a map without nodes (map_empty)"},
-    413: {"description": "A reachable set past the service's limit (reachable_too_large)"},
+    413: {
+        "description": "A map of more nodes than the service draws (render_too_large), or a "
+        "reachable set past the service's limit (reachable_too_large)"
+    },
     422: {
         "description": "A bad parameter (invalid_request, unknown_node, dimension_mismatch, "
         "invalid_constraints), an unknown layout (unknown_layout), or no path (unreachable)"
@@ -44,16 +49,22 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-def _maze(name: str) -> Maze:
-    """A shipped or generated layout by name (never a file), or UnknownLayout."""
+def _check_layout(name: str) -> None:
+    """UnknownLayout unless ``name`` is shipped, or generated and at most MAX_LAYOUT_SIZE."""
     if name not in LAYOUTS and not name.startswith(GENERATED_PREFIX):
         raise UnknownLayout(
             f"no layout {name!r}: one of {', '.join(LAYOUTS)} or "
             f"'{GENERATED_PREFIX}STYLE:SEED[:SIZE]'"
         )
     parts = name.split(":")
-    if len(parts) == 4 and parts[3].isdigit() and int(parts[3]) > MAX_LAYOUT_SIZE:
+    size = parts[3].lstrip("0") if len(parts) == 4 and _DIGITS.match(parts[3]) else ""
+    if len(size) > 3 or (size and int(size) > MAX_LAYOUT_SIZE):
         raise UnknownLayout(f"layout {name!r}: at most {MAX_LAYOUT_SIZE} blocks a side")
+
+
+def _maze(name: str) -> Maze:
+    """A shipped or generated layout by name (never a file), or UnknownLayout."""
+    _check_layout(name)
     try:
         return Maze.load(name)
     except (OSError, ValueError) as exc:
@@ -65,6 +76,8 @@ def _place(text: str, what: str) -> dict[str, Any]:
     text = text.strip()
     if _NODE.match(text):
         return {"node": int(text)}
+    if _DIGITS.match(text):
+        raise InvalidRequest(f"{what}: node id {text[:20]}... has too many digits")
     try:
         reading = [float(v) for v in text.split(",")]
     except ValueError:
@@ -117,7 +130,11 @@ def _validated(model: Any, data: dict[str, Any]) -> Any:
 
 def _svg(view: MapView, query: dict[str, Any], settings: Settings) -> str:
     """The picture of one view (run in the threadpool: it is all CPU)."""
-    maze = None if query["layout"] is None else _maze(query["layout"])
+    graph = view.graph
+    if graph.n_nodes > settings.max_render_nodes:
+        raise RenderTooLarge(graph.n_nodes, settings.max_render_nodes)
+    if query["layout"] is not None:
+        _check_layout(query["layout"])
     start, goal = query["start"], query["goal"]
     if start is not None and goal is None and query["max_cost"] is None:
         raise InvalidRequest("start needs a goal (or use max_cost for a reachable set)")
@@ -153,6 +170,8 @@ def _svg(view: MapView, query: dict[str, Any], settings: Settings) -> str:
             p = planning.plan_route(resolved)
             options["plan"] = p.nodes
             title = f"plan: cost {p.cost:.3f}, length {p.length:.2f}, {p.hops} hops"
+        else:
+            options["goal"] = resolved.goal
     if query["max_cost"] is not None:
         if start is None:
             raise InvalidRequest("max_cost needs a start")
@@ -165,9 +184,10 @@ def _svg(view: MapView, query: dict[str, Any], settings: Settings) -> str:
                 "gamma": query["gamma"],
             },
         )
-        found = planning.reachable(view, body, settings.max_reachable_nodes)
+        limits = settings.max_reachable_nodes, settings.max_reachable_effort_nodes
+        found = planning.reachable(view, body, *limits)
         options["reachable"] = np.asarray(found.nodes, dtype=np.int64)
-    graph = view.graph
+    maze = None if query["layout"] is None else _maze(query["layout"])
     embedding = (
         None if graph.nodes.shape[1] == 2 else view.cached(_EMBEDDING_KEY, lambda: embed(graph))
     )
