@@ -167,6 +167,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_bytes=settings.max_body_bytes,
         timeout_s=settings.body_timeout_s,
         max_inflated_bytes=settings.max_inflated_body_bytes,
+        inflated_paths=frozenset({"/v1/maps/import"}),  # a snapshot: the one large body
     )
     # Outermost last: CORS (so that preflights need no key), load shedding, then API keys.
     app.add_middleware(Authenticate, insecure=settings.insecure)

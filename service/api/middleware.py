@@ -93,11 +93,14 @@ class BodySizeLimit:
         max_bytes: int,
         timeout_s: float = 10.0,
         max_inflated_bytes: int | None = None,
+        inflated_paths: frozenset[str] = frozenset(),
     ) -> None:
         self.app = app
         self.max_bytes = max_bytes
         self.timeout_s = timeout_s
         self.max_inflated_bytes = max_bytes if max_inflated_bytes is None else max_inflated_bytes
+        # The POST paths whose gzip bodies may inflate to max_inflated_bytes; others: max_bytes.
+        self.inflated_paths = inflated_paths
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -155,8 +158,10 @@ class BodySizeLimit:
             await send(message)
 
         if coding == "gzip":
+            large = scope["method"] == "POST" and scope["path"] in self.inflated_paths
+            limit = self.max_inflated_bytes if large else self.max_bytes
             scope = self._inflated_scope(scope)
-            await self.app(scope, self._inflating(limited), closing)
+            await self.app(scope, self._inflating(limited, limit), closing)
             return
         await self.app(scope, limited, closing)
 
@@ -166,9 +171,9 @@ class BodySizeLimit:
         drop = (b"content-encoding", b"content-length")
         return {**scope, "headers": [(k, v) for k, v in scope["headers"] if k not in drop]}
 
-    def _inflating(self, receive: Receive) -> Receive:
+    def _inflating(self, receive: Receive, limit: int) -> Receive:
         """``receive`` with each gzip body inflated as it arrives, at most
-        :data:`INFLATE_PIECE` bytes per message, and 413 once the total passes the limit
+        :data:`INFLATE_PIECE` bytes per message, and 413 once the total passes ``limit``
         (an ``HTTPException`` from the problem, which FastAPI passes on; see
         :func:`service.errors._http_handler`)."""
         inflater = GzipInflater()
@@ -183,8 +188,8 @@ class BodySizeLimit:
                     if inflater.has_input:
                         piece = inflater.inflate(INFLATE_PIECE)
                         inflated += len(piece)
-                        if inflated > self.max_inflated_bytes:
-                            raise BodyInflatesTooLarge(self.max_inflated_bytes)
+                        if inflated > limit:
+                            raise BodyInflatesTooLarge(limit)
                         if piece:
                             await checkpoint()  # let other requests run
                             return {"type": "http.request", "body": piece, "more_body": True}

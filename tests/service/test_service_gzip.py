@@ -106,18 +106,40 @@ def test_a_snapshot_bigger_than_the_body_limit_imports_gzipped(
 
 
 def test_a_gzip_bomb_is_refused_with_413_before_it_inflates(make_client: Any) -> None:
-    client = make_client(max_inflated_body_bytes=1024 * 1024)
+    mib = 1024 * 1024
+    client = make_client(max_body_bytes=mib, max_inflated_body_bytes=2 * mib)
     map_id = new_map(client, "bomb")
     maps = client.get("/v1/maps").json()["count"]
-    bomb = gzip.compress(b" " * (16 * 1024 * 1024), 9)  # 16 MiB of blanks (valid JSON space)
+    bomb = gzip.compress(b" " * (16 * mib), 9)  # 16 MiB of blanks (valid JSON space)
     assert len(bomb) < 32 * 1024
-    for path in (f"/v1/maps/{map_id}/observations", "/v1/maps/import", "/v1/maps"):
+    # Only a snapshot import may inflate past max_body_bytes, to max_inflated_body_bytes.
+    limits = {f"/v1/maps/{map_id}/observations": mib, "/v1/maps/import": 2 * mib,
+              "/v1/maps": mib}
+    for path, limit in limits.items():
         body = assert_problem(client.post(path, content=bomb, headers=GZIP_JSON), 413,
                               "body_too_large")
-        assert body["limit"] == 1024 * 1024
+        assert body["limit"] == limit, path
     info = client.get(f"/v1/maps/{map_id}").json()
     assert info["version"] == 1 and info["steps"] == 0
     assert client.get("/v1/maps").json()["count"] == maps  # no import or create made a map
+
+
+def test_a_gzip_plan_or_table_inflates_at_most_max_body_bytes(make_client: Any) -> None:
+    """The inflated limit of a snapshot import is no other route's: a small gzip body to /plan
+    or /table is refused once it inflates past max_body_bytes, as it would be sent as is."""
+    client = make_client(max_body_bytes=64 * 1024, max_inflated_body_bytes=64 * 1024 * 1024)
+    map_id = new_map(client, "small")
+    padded = b'{"start": {"node": 0}, "goal": {"node": 0}' + b" " * (1024 * 1024) + b"}"
+    bomb = gzip.compress(padded, 9)
+    assert len(bomb) < 64 * 1024 < len(padded)  # small as sent, past the limit once inflated
+    for route in ("plan", "table"):
+        path = f"/v1/maps/{map_id}/{route}"
+        body = assert_problem(client.post(path, content=bomb, headers=GZIP_JSON), 413,
+                              "body_too_large")
+        assert body["limit"] == 64 * 1024
+    small = gzip.compress(b'{"start": {"node": 0}, "goal": {"node": 0}}')
+    r = client.post(f"/v1/maps/{map_id}/plan", content=small, headers=GZIP_JSON)
+    assert r.status_code != 413, r.text  # a small gzip body is still inflated and answered
 
 
 def _drive(app_body_limit: int, chunks: list[bytes]) -> tuple[int, int, int]:
@@ -135,7 +157,9 @@ def _drive(app_body_limit: int, chunks: list[bytes]) -> tuple[int, int, int]:
         await send({"type": "http.response.start", "status": 200, "headers": []})
         await send({"type": "http.response.body", "body": b""})
 
-    middleware = BodySizeLimit(app, max_bytes=1 << 30, max_inflated_bytes=app_body_limit)
+    middleware = BodySizeLimit(
+        app, max_bytes=1 << 30, max_inflated_bytes=app_body_limit, inflated_paths=frozenset({"/x"})
+    )
     sent: list[Message] = []
     messages = [
         {"type": "http.request", "body": c, "more_body": i < len(chunks) - 1}
