@@ -515,19 +515,7 @@ def goal_field(graph: SensorimotorGraph, goal: int, constraints: Constraints | N
     goal = _check_node(graph, goal, "goal")
     factor = propagation_factors(graph, constraints, gamma=gamma)
     a = _fixed_point(graph, goal, constraints, factor)
-    cost = _effort_costs(graph, constraints)
-    # the term of eq. 3 each out-edge offers its source: gamma_ij a_j - e ||mv_ij||
-    score = factor * a[graph.indices] - (0.0 if cost is None else cost)
-    # Each node's best out-edge: the first of its CSR segment with the segment's highest
-    # score (what a stable sort by source, then by score descending, puts first).
-    next_edge = np.empty(graph.n_nodes, dtype=np.int64)
-    _first_best_edges(graph.indptr, score, next_edge)
-    next_edge[~(a > 0)] = -1
-    next_edge[goal] = -1
-    next_node = np.full(graph.n_nodes, -1, dtype=np.int64)
-    has_next = next_edge >= 0
-    next_node[has_next] = graph.indices[next_edge[has_next]]
-    return GoalField(goal=goal, activation=a, next_edge=next_edge, next_node=next_node)
+    return _field_from(graph, goal, a, factor, _effort_costs(graph, constraints))
 
 
 def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints | None = None,
@@ -593,6 +581,8 @@ def _field_from(graph: SensorimotorGraph, goal: int, a: np.ndarray, factor: np.n
     """The :class:`GoalField` of activation ``a``, as :func:`goal_field` makes it."""
     # the term of eq. 3 each out-edge offers its source: gamma_ij a_j - e ||mv_ij||
     score = factor * a[graph.indices] - (0.0 if cost is None else cost)
+    # Each node's best out-edge: the first of its CSR segment with the segment's highest
+    # score (what a stable sort by source, then by score descending, puts first).
     next_edge = np.empty(graph.n_nodes, dtype=np.int64)
     _first_best_edges(graph.indptr, score, next_edge)
     next_edge[~(a > 0)] = -1
@@ -802,7 +792,8 @@ def field_paths(graph: SensorimotorGraph, field: GoalField,
 
 #: Relative slack of a lower bound against the exact value it bounds: the two add the same
 #: terms in different orders (a few units in the last place apart, far below 1e-9).
-_SLACK = 1e-9
+#: Public so that a caller counting the candidates of :func:`reachable_within` filters alike.
+SLACK = 1e-9
 
 
 def plan_lower_bounds(graph: SensorimotorGraph, start: int,
@@ -925,7 +916,7 @@ def reachable_within(graph: SensorimotorGraph, start: int,
     lower_cost, lower_length = bounds or plan_lower_bounds(graph, start, constraints,
                                                            gamma=gamma)
     lower = lower_cost if max_cost is not None else lower_length
-    candidates = np.flatnonzero(np.isfinite(lower_cost) & (lower <= bound * (1 + _SLACK)))
+    candidates = np.flatnonzero(np.isfinite(lower_cost) & (lower <= bound * (1 + SLACK)))
     if start in constraints.avoid_nodes:
         candidates = candidates[:0]
     factor = propagation_factors(graph, constraints, gamma=gamma)
@@ -940,7 +931,7 @@ def reachable_within(graph: SensorimotorGraph, start: int,
     for k, v in enumerate(candidates.tolist()):
         if rev is not None:
             # the walk from the start reads only nodes nearer to v than the start is
-            reach = lower_cost[v] * (1 + _SLACK) + 1e-12
+            reach = lower_cost[v] * (1 + SLACK) + 1e-12
             a = np.exp(-dijkstra(rev, directed=True, indices=[v], limit=reach)[0])
         else:
             assert effort is not None

@@ -39,6 +39,7 @@ from service.exceptions import (
 )
 from tgng.controller import control_motor
 from tgng.planner import (
+    SLACK,
     Constraints,
     GoalField,
     field_paths,
@@ -244,7 +245,13 @@ def _or_none(matrix: np.ndarray, missing: float) -> list[list[Any]]:
     return rows
 
 
-def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
+# Goal fields computed in one batch by /table: the memory of a batch is this many fields.
+TABLE_FIELD_CHUNK = 16
+
+
+def table(
+    view: MapView, body: TableRequest, max_cells: int, max_targets: int | None = None
+) -> TablePublic:
     """/plan's cost, length and hops from every source to every target: one goal field per
     target (cached as /plan caches it), walked from every source."""
     cells = len(body.sources) * len(body.targets)
@@ -258,19 +265,28 @@ def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
     sources, targets = nodes[: len(body.sources)], nodes[len(body.sources) :]
     constraints = to_constraints(view, body.constraints)
     keys = {t: _activation_key(t, constraints, body.gamma) for t in targets}
+    if max_targets is not None and len(keys) > max_targets:
+        raise TableTooLarge(len(sources), len(targets), max_targets, distinct=len(keys))
     missing = sorted(t for t, key in keys.items() if not view.has(key))
-    # The fields not cached yet in one batch; cached() keeps one per key however many ask
-    # (and computes one afresh if it was evicted since has() was asked).
-    batch = goal_fields(view.graph, missing, constraints, gamma=body.gamma)
-    fresh = dict(zip(missing, batch, strict=True))
+    fresh: dict[int, GoalField] = {}
 
     def compute(target: int) -> GoalField:
-        found = fresh.get(target)
+        found = fresh.pop(target, None)
         return found or goal_field(view.graph, target, constraints, gamma=body.gamma)
 
-    fields: dict[int, GoalField] = {
-        t: view.cached(key, partial(compute, t)) for t, key in keys.items()
-    }
+    # The fields not cached yet in batches of TABLE_FIELD_CHUNK; cached() keeps one per key
+    # however many ask (and computes one afresh if it was evicted since has() was asked).
+    fields: dict[int, GoalField] = {}
+    for i in range(0, len(missing), TABLE_FIELD_CHUNK):
+        chunk = missing[i : i + TABLE_FIELD_CHUNK]
+        batch = goal_fields(view.graph, chunk, constraints, gamma=body.gamma)
+        fresh.update(zip(chunk, batch, strict=True))
+        for t in chunk:
+            fields[t] = view.cached(keys[t], partial(compute, t))
+        fresh.clear()
+    for t, key in keys.items():
+        if t not in fields:
+            fields[t] = view.cached(key, partial(compute, t))
     starts = np.array(sources, dtype=np.int64)
     columns = [field_paths(view.graph, fields[t], starts, constraints) for t in targets]
     cost = np.column_stack([c.cost for c in columns])
@@ -286,10 +302,14 @@ def table(view: MapView, body: TableRequest, max_cells: int) -> TablePublic:
     )
 
 
-def reachable(view: MapView, body: ReachableRequest, max_nodes: int) -> ReachablePublic:
+def reachable(
+    view: MapView, body: ReachableRequest, max_nodes: int, max_effort_nodes: int | None = None
+) -> ReachablePublic:
     """Every node whose /plan from the start costs (or is long) at most the bound."""
     (start,) = resolve(view, [(body.start, "start")])
     constraints = to_constraints(view, body.constraints)
+    if constraints.effort > 0 and max_effort_nodes is not None:
+        max_nodes = min(max_nodes, max_effort_nodes)  # each candidate is then a full search
     graph = view.graph
     bounds = plan_lower_bounds(graph, start, constraints, gamma=body.gamma)
     if body.max_cost is not None:
@@ -297,7 +317,7 @@ def reachable(view: MapView, body: ReachableRequest, max_nodes: int) -> Reachabl
     else:
         assert body.max_length is not None, "exactly one bound (ReachableRequest._exactly_one)"
         lower, bound = bounds[1], body.max_length
-    candidates = int(np.count_nonzero(lower <= bound * (1 + 1e-9)))
+    candidates = int(np.count_nonzero(np.isfinite(bounds[0]) & (lower <= bound * (1 + SLACK))))
     if candidates > max_nodes:
         raise ReachableTooLarge(candidates, max_nodes)
     r = reachable_within(

@@ -29,8 +29,10 @@ def small() -> dict:
 
 @pytest.fixture
 def roomy(make_client: Callable[..., TestClient]) -> TestClient:
-    """A client whose table limit holds every pair of the small map."""
-    return make_client(max_table_cells=40_000)
+    """A client whose table and reachable limits hold every pair of the small map."""
+    return make_client(
+        max_table_cells=40_000, max_table_targets=1000, max_reachable_effort_nodes=10_000
+    )
 
 
 @pytest.fixture
@@ -212,6 +214,41 @@ def test_limits_are_413_problems(make_client: Callable[..., TestClient]) -> None
     r = client.post(f"{url}/reachable", json={"start": {"node": 0}, "max_cost": 0.15})
     assert r.status_code == 200 and len(r.json()["nodes"]) <= 3, r.text
     r = client.post(f"{url}/reachable", json={"start": {"node": 0}, "max_cost": 100})
+    problem = assert_problem(r, 413, "reachable_too_large")
+    assert problem["limit"] == 3 and problem["candidates"] > 3
+
+
+def test_goal_field_limits_are_413_problems(
+    make_client: Callable[..., TestClient], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Distinct /table targets and /reachable candidates with effort each cost a goal field (a
+    full search with effort): both have a limit of their own, far below the cell limit."""
+    client = make_client(max_table_targets=2, max_reachable_effort_nodes=3)
+    map_id = new_map(client)
+    client.post(f"/v1/maps/{map_id}/observations", json={"observations": as_observations(walk(60))})
+    url = f"/v1/maps/{map_id}"
+    one = [{"node": 0}]
+    twice = [{"node": 1}, {"node": 2}, {"node": 1}]  # two distinct nodes
+    assert client.post(f"{url}/table", json={"sources": one, "targets": twice}).is_success
+    r = client.post(f"{url}/table", json={"sources": one, "targets": [*twice, {"node": 3}]})
+    problem = assert_problem(r, 413, "table_too_large")
+    assert problem["limit"] == 2 and "3 distinct" in problem["detail"]
+    # The missing fields are computed a few at a time, however many targets there are.
+    sizes: list[int] = []
+    real = service.domain.planning.goal_fields
+
+    def counting(graph, goals, *args, **kwargs):
+        sizes.append(len(goals))
+        return real(graph, goals, *args, **kwargs)
+
+    monkeypatch.setattr(service.domain.planning, "goal_fields", counting)
+    monkeypatch.setattr(service.domain.planning, "TABLE_FIELD_CHUNK", 1)
+    r = client.post(f"{url}/table", json={"sources": one, "targets": [{"node": 4}, {"node": 5}]})
+    assert r.status_code == 200 and sizes == [1, 1], r.text
+    plain = {"start": {"node": 0}, "max_cost": 100}
+    r = client.post(f"{url}/reachable", json=plain)
+    assert r.status_code == 200 and len(r.json()["nodes"]) > 3, r.text
+    r = client.post(f"{url}/reachable", json={**plain, "constraints": {"effort": 0.01}})
     problem = assert_problem(r, 413, "reachable_too_large")
     assert problem["limit"] == 3 and problem["candidates"] > 3
 

@@ -126,7 +126,8 @@ async def table(map_id: MapId, request: Request) -> Response:
     """/plan's cost, length and hops from every source to every target (null: no path)."""
     view, body = await _read(request, map_id, TableRequest)
     settings = await resolve(request, get_app_settings)
-    return respond(await run_in_threadpool(planning.table, view, body, settings.max_table_cells))
+    cells, targets = settings.max_table_cells, settings.max_table_targets
+    return respond(await run_in_threadpool(planning.table, view, body, cells, targets))
 
 
 @router.post(
@@ -139,5 +140,5 @@ async def reachable(map_id: MapId, request: Request) -> Response:
     """Every node whose /plan from the start costs (or is long) at most the bound."""
     view, body = await _read(request, map_id, ReachableRequest)
     settings = await resolve(request, get_app_settings)
-    limit = settings.max_reachable_nodes
-    return respond(await run_in_threadpool(planning.reachable, view, body, limit))
+    limit, effort_limit = settings.max_reachable_nodes, settings.max_reachable_effort_nodes
+    return respond(await run_in_threadpool(planning.reachable, view, body, limit, effort_limit))
