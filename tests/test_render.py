@@ -395,3 +395,21 @@ def test_large_maps_without_2d_prototypes_get_the_spectral_layout():
     assert len(np.unique(emb.positions.round(6), axis=0)) == n
     texts = [t.text for t in parse(render_svg(state)).iter(f"{{{NS['svg']}}}text")]
     assert any("spectral_layout" in (t or "") for t in texts)
+
+
+def test_render_command_marks_a_goal_alone_and_refuses_odd_node_ids(tmp_path, capsys):
+    from tgng.cli import main
+
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(small_state().to_json()))
+    out = tmp_path / "g.svg"
+    # --goal without --start marks the goal (it was only marked with --value).
+    assert main(["render", str(path), "--goal", "2", "-o", str(out)]) == 0
+    marker = parse(out.read_text()).find(".//svg:circle[@id='goal']", NS)
+    assert marker is not None
+    # A superscript digit (str.isdigit) and an id past int()'s digit limit are one-line errors.
+    for goal in ("²", "9" * 5000):
+        capsys.readouterr()
+        assert main(["render", str(path), "--goal", goal, "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "--goal" in err

@@ -444,8 +444,12 @@ def _fetch_map(url: str, map_id: int, key: str | None) -> Any:
 
 def _place(graph: Any, text: str, what: str) -> int:
     """A node id (an integer) or the node nearest a reading (numbers joined by commas)."""
-    if text.strip().isdigit():
-        node = int(text)
+    digits = text.strip()
+    if re.fullmatch(r"[0-9]+", digits):  # ASCII only: "²".isdigit(), yet int() refuses it
+        if len(digits.lstrip("0")) > 18:  # past int()'s digit limit, and any map's size
+            raise CLIError(f"--{what} node {digits[:20]}... is not in the map "
+                           f"(0..{graph.n_nodes - 1})", 2)
+        node = int(digits)
         if node >= graph.n_nodes:
             raise CLIError(f"--{what} node {node} is not in the map (0..{graph.n_nodes - 1})", 2)
         return node
@@ -524,8 +528,10 @@ def cmd_render(args: argparse.Namespace) -> int:
         field = goal_field(graph, goal, constraints, gamma=args.gamma)
         if args.value:
             options |= {"values": field.activation, "value_label": "goal activation",
-                        "value_scale": "log", "goal": goal}
-        if args.start is not None:
+                        "value_scale": "log"}
+        if args.start is None:
+            options["goal"] = goal
+        else:
             p = plan(graph, _place(graph, args.start, "start"), goal, constraints,
                      gamma=args.gamma, field=field)
             options["plan"] = p

@@ -2,6 +2,7 @@
 only, and every bad parameter a problem with a stable code (never a 500)."""
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 
 import pytest
 from fastapi.testclient import TestClient
@@ -87,6 +88,13 @@ def test_a_layout_by_name_draws_its_walls(client: TestClient, learned: int) -> N
         ({"layout": "/etc/hostname"}, 422, "unknown_layout"),
         ({"layout": "generated:rooms:x"}, 422, "unknown_layout"),
         ({"layout": "generated:rooms:1:999"}, 422, "unknown_layout"),
+        ({"layout": "generated:rooms:1:43"}, 422, "unknown_layout"),
+        ({"layout": "generated:rooms:1:²"}, 422, "unknown_layout"),
+        ({"layout": "generated:rooms:1:" + "9" * 5000}, 422, "unknown_layout"),
+        ({"layout": "generated:rooms:" + "9" * 5000}, 422, "unknown_layout"),
+        ({"start": "9" * 5000, "goal": "0"}, 422, "invalid_request"),
+        ({"start": "0", "goal": "9" * 5000}, 422, "invalid_request"),
+        ({"goal": "²"}, 422, "invalid_request"),
         ({"start": "0"}, 422, "invalid_request"),
         ({"value": "activation"}, 422, "invalid_request"),
         ({"value": "speed", "goal": "0"}, 422, "invalid_request"),
@@ -128,3 +136,33 @@ def test_a_map_without_2d_prototypes_is_laid_out(client: TestClient) -> None:
     root = svg(client, map_id, layout="teleport", start="0", goal="1")
     assert len(group(root, "nodes").findall("svg:circle", NS)) == nodes
     assert not group(root, "walls").findall("svg:rect", NS)
+
+
+def test_a_goal_alone_is_marked(client: TestClient, learned: int) -> None:
+    root = svg(client, learned, goal="4.0,4.0")
+    assert root.find(".//svg:circle[@id='goal']", NS) is not None
+    assert root.find(".//svg:g[@id='plan']", NS) is None
+
+
+def test_a_map_past_the_node_limit_is_413(
+    make_client: Callable[..., TestClient], learned: int
+) -> None:
+    nodes = make_client().get(f"/v1/maps/{learned}").json()["nodes"]
+    small = make_client(max_render_nodes=nodes - 1)
+    r = small.get(f"/v1/maps/{learned}/render.svg", params={"layout": "maze"})
+    problem = assert_problem(r, 413, "render_too_large")
+    assert (problem["nodes"], problem["limit"]) == (nodes, nodes - 1)
+    assert make_client(max_render_nodes=nodes).get(f"/v1/maps/{learned}/render.svg").is_success
+
+
+def test_parameters_are_checked_before_the_layout_is_made(
+    client: TestClient, learned: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_maze(name: str) -> None:
+        raise AssertionError(f"layout {name} made for a bad request")
+
+    monkeypatch.setattr("service.api.routes.render.Maze.load", no_maze)
+    for params in ({"start": "0"}, {"value": "activation"}, {"goal": "north"},
+                   {"start": "0", "goal": "1", "penalty": "+x"}):
+        r = client.get(f"/v1/maps/{learned}/render.svg", params={"layout": "maze", **params})
+        assert_problem(r, 422, "invalid_request")
