@@ -331,18 +331,14 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 continue
             tasks += [(layout, change, seed) for seed in range(seeds)]
 
-    def one(task: tuple[str, str, int]) -> list[dict[str, Any]]:
-        layout, change, seed = task
-        return run_change(layout, seed=seed, change=change, steps=steps, further=further,
-                          learner=learner)
-
+    options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner}
     if jobs <= 1:
-        return [row for task in tasks for row in one(task)]
+        return [row for layout, change, seed in tasks
+                for row in run_change(layout, seed=seed, change=change, **options)]
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(jobs) as pool:
-        futures = [pool.submit(run_change, layout, seed=seed, change=change, steps=steps,
-                               further=further, learner=learner)
+        futures = [pool.submit(run_change, layout, seed=seed, change=change, **options)
                    for layout, change, seed in tasks]
         return [row for f in futures for row in f.result()]
 

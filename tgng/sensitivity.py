@@ -57,9 +57,20 @@ def _default(name: str) -> Any:
 
 
 def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float]:
-    """Paired comparison of per-seed figures ``a`` and ``b``: the mean difference a - b, its
-    95% confidence interval (t), and the two-sided Wilcoxon signed-rank p-value (1 when every
-    difference is 0; zero differences are split between the signs)."""
+    """Paired comparison of per-seed figures ``a`` and ``b``.
+
+    Parameters
+    ----------
+    a, b : sequence of float
+        One figure per seed, in the same seed order.
+
+    Returns
+    -------
+    dict
+        ``diff``, the mean of :math:`d_s = a_s - b_s`; ``diff_lo``, ``diff_hi``, its 95%
+        confidence interval (t distribution); ``p``, the two-sided Wilcoxon signed-rank
+        p-value (1 when every :math:`d_s` is 0; zero differences are split between the signs).
+    """
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     lo, hi = ci95(d)
     p = 1.0 if not np.any(d) else float(stats.wilcoxon(d, zero_method="zsplit").pvalue)
@@ -94,8 +105,29 @@ def _run(tasks: list[tuple[str, int, dict[str, Any]]], jobs: int) -> list[list[i
 def run_sweep(name: str, *, layout: str = "teleport", seeds: int = 10, jobs: int = 1,
               learner: dict[str, Any] | None = None,
               blocks: float = BLOCKS) -> list[dict[str, Any]]:
-    """One row per value of ``SWEEPS[name]``: per-seed success, mean, 95% CI, and the paired
-    difference from the default value."""
+    """Sweep one parameter, the others at their defaults.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SWEEPS` (a TGNG parameter, ``gamma`` or ``step_length``).
+    layout : str
+        The maze learned and scored.
+    seeds : int
+        Seeds ``0 .. seeds-1``, the same for every value.
+    jobs : int
+        Processes.
+    learner : dict, optional
+        TGNG parameters that differ from the defaults for every value.
+    blocks : float
+        Distance travelled while learning (steps = blocks / step length).
+
+    Returns
+    -------
+    list of dict
+        One row per value: ``success`` per seed, ``mean``, its 95% CI (``lo``, ``hi``),
+        ``default``, and :func:`paired` against the default value.
+    """
     tasks = []
     for value in SWEEPS[name]:
         for seed in range(seeds):
@@ -118,7 +150,21 @@ def run_sweep(name: str, *, layout: str = "teleport", seeds: int = 10, jobs: int
 
 
 def run_comparison(index: int, *, seeds: int = 10, jobs: int = 1) -> dict[str, Any]:
-    """One of :data:`COMPARISONS`, as a paired test over ``seeds`` seeds."""
+    """One of :data:`COMPARISONS`, as a paired test.
+
+    Parameters
+    ----------
+    index : int
+        Position in :data:`COMPARISONS`.
+    seeds, jobs : int
+        Seeds ``0 .. seeds-1``; processes.
+
+    Returns
+    -------
+    dict
+        The comparison's name, per-seed figures ``a`` (the claimed better setting) and ``b``,
+        their means, and :func:`paired` of ``a`` against ``b``.
+    """
     name, layout, what, steps = COMPARISONS[index]
     if what == "mode":
         both = _run([(layout, s, {"learner": {}, "steps": steps, "modes": ("weighted", "best")})
