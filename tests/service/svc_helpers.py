@@ -44,6 +44,21 @@ def as_observations(stream: dict[str, Any], lo: int = 0, hi: int | None = None) 
     ]
 
 
+def episode_batches(n_batches: int, size: int, first_seed: int) -> list[list[dict]]:
+    """Independent episodes (each starts with a reset), so any order is a valid stream."""
+    return [as_observations(walk(size, seed=first_seed + i)) for i in range(n_batches)]
+
+
+def concatenated(batches: list[list[dict]]) -> dict:
+    """The arrays of batches concatenated."""
+    flat = [o for b in batches for o in b]
+    return {
+        "sensors": np.array([o["sensor"] for o in flat]),
+        "motors": np.array([o["motor"] or [0.0, 0.0] for o in flat]),
+        "resets": np.array([o["reset"] for o in flat]),
+    }
+
+
 def new_map(client: Any, name: str = "m", sensor_dim: int = 2, **params: Any) -> int:
     """Create a map and return its id."""
     body: dict[str, Any] = {"name": name, "sensor_dim": sensor_dim}

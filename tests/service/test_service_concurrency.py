@@ -12,25 +12,22 @@ import httpx
 import numpy as np
 import pytest
 from sqlalchemy import create_engine, text
-from svc_helpers import as_observations, library_snapshot, new_map, walk
+from svc_helpers import (
+    as_observations,
+    concatenated,
+    episode_batches,
+    library_snapshot,
+    new_map,
+    walk,
+)
 from test_service_crash import Server
 
 LONG = os.environ.get("TGNG_LONG_TESTS", "") not in ("", "0")
 
 
 def _batches(n_batches: int, size: int) -> list[list[dict]]:
-    """Independent episodes (each starts with a reset), so any order is a valid stream."""
-    return [as_observations(walk(size, seed=100 + i)) for i in range(n_batches)]
-
-
-def _stream(batches: list[list[dict]]) -> dict:
-    """The arrays of batches concatenated."""
-    flat = [o for b in batches for o in b]
-    return {
-        "sensors": np.array([o["sensor"] for o in flat]),
-        "motors": np.array([o["motor"] or [0.0, 0.0] for o in flat]),
-        "resets": np.array([o["reset"] for o in flat]),
-    }
+    """This module's independent episodes, from walk seed 100 on."""
+    return episode_batches(n_batches, size, first_seed=100)
 
 
 def test_concurrent_ingests_into_one_map_sum_exactly(http: httpx.Client, live_url: str) -> None:
@@ -53,7 +50,7 @@ def test_concurrent_ingests_into_one_map_sum_exactly(http: httpx.Client, live_ur
     assert final["steps"] == 16 * 40 and final["version"] == 17
     # The map is exactly the batches learned one after the other, in commit order.
     ordered = [r["batch"] for r in sorted(results, key=lambda r: r["version"])]
-    stream = _stream(ordered)
+    stream = concatenated(ordered)
     cuts = [40 * i for i in range(1, 16)]
     assert http.get(f"/v1/maps/{map_id}/snapshot").json() == library_snapshot("c", stream, *cuts)
 
@@ -113,7 +110,7 @@ def test_workers_share_the_newest_version(make_client) -> None:
             )
             assert plan.status_code == 200 and plan.json()["version"] == v, plan.text
         assert reader.get(f"/v1/maps/{map_id}").json()["version"] == v
-    stream = _stream(batches)
+    stream = concatenated(batches)
     want = library_snapshot("w", stream, 50, 100, 150)
     assert a.get(f"/v1/maps/{map_id}/snapshot").json() == want
     assert b.get(f"/v1/maps/{map_id}/snapshot").json() == want
@@ -324,7 +321,7 @@ def test_writers_and_readers_against_two_workers(
         # ... in the order of their versions: the map is the library's learner fed them so.
         ordered = [seed] + [batches[v] for v in sorted(batches)]
         cuts = np.cumsum([len(b) for b in ordered])[:-1].tolist()
-        assert snapshot == library_snapshot("load", _stream(ordered), *cuts)
+        assert snapshot == library_snapshot("load", concatenated(ordered), *cuts)
         print(f"\n{backend}: {WRITERS} writers, {READERS} readers, {WORKERS} workers, "
               f"{elapsed:.1f} s: {dict(answers)}, {len(errors)} errors, "
               f"final version {final['version']}, {final['steps']:,} steps")

@@ -24,12 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import numpy as np
 import pytest
 from conftest import POSTGRES_URL, _ensure_postgres_database
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
-from svc_helpers import as_observations, library_snapshot, walk
+from svc_helpers import as_observations, concatenated, episode_batches, library_snapshot, walk
 
 TGNG = str(Path(sys.executable).with_name("tgng"))
 AUTH_TTL_S = 1.0
@@ -150,17 +149,8 @@ def _new_map(c: httpx.Client, name: str) -> int:
 
 
 def _batches(n_batches: int, size: int) -> list[list[dict]]:
-    """Independent episodes (each starts with a reset), so any order is a valid stream."""
-    return [as_observations(walk(size, seed=500 + i)) for i in range(n_batches)]
-
-
-def _stream(batches: list[list[dict]]) -> dict:
-    flat = [o for b in batches for o in b]
-    return {
-        "sensors": np.array([o["sensor"] for o in flat]),
-        "motors": np.array([o["motor"] or [0.0, 0.0] for o in flat]),
-        "resets": np.array([o["reset"] for o in flat]),
-    }
+    """This module's independent episodes, from walk seed 500 on."""
+    return episode_batches(n_batches, size, first_seed=500)
 
 
 def _versions(c: httpx.Client, map_id: int) -> dict[str, int]:
@@ -204,7 +194,7 @@ def test_after_an_ingest_on_either_both_answer_with_its_version(replicas: dict) 
             f"/v1/maps/{map_id}/snapshot"
         ).content
         assert a.get(f"/v1/maps/{map_id}/snapshot").json() == library_snapshot(
-            "versions", _stream(batches), *[30 * k for k in range(1, 6)]
+            "versions", concatenated(batches), *[30 * k for k in range(1, 6)]
         )
 
 
@@ -268,7 +258,7 @@ def test_concurrent_ingests_through_both_add_up_exactly(replicas: dict) -> None:
             t.join()
     assert sorted(r["version"] for r in results) == list(range(2, 18))
     ordered = [r["batch"] for r in sorted(results, key=lambda r: r["version"])]
-    want = library_snapshot("concurrent", _stream(ordered), *[40 * k for k in range(1, 16)])
+    want = library_snapshot("concurrent", concatenated(ordered), *[40 * k for k in range(1, 16)])
     for node in nodes:
         with _client(node, token) as c:
             info = c.get(f"/v1/maps/{map_id}").json()
