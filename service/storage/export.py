@@ -28,6 +28,18 @@ EDGES_KEY = "edges"  # node-link key of the edge list: nx.node_link_graph(data, 
 _OUTSIDE_LEARNER = ("nodes", "params", "sensor_dim", "motor_dim")
 
 
+def _graph_header(name: str, outside: dict[str, Any]) -> dict[str, Any]:
+    """The node-link ``graph`` keys before ``learner``, in the order both writers emit them."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "sensor_dim": outside["sensor_dim"],
+        "motor_dim": outside["motor_dim"],
+        "params": outside["params"],
+    }
+
+
 def to_node_link(name: str, state: TGNGState) -> dict[str, Any]:
     """networkx node-link data of the traversable graph, with parameters and learner state in
     ``graph``; the edge list is under the key ``"edges"``."""
@@ -35,15 +47,7 @@ def to_node_link(name: str, state: TGNGState) -> dict[str, Any]:
     data = nx.node_link_data(graph, edges=EDGES_KEY)
     learner = state.to_json()
     outside = {key: learner.pop(key) for key in _OUTSIDE_LEARNER}
-    data["graph"] = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "name": name,
-        "sensor_dim": outside["sensor_dim"],
-        "motor_dim": outside["motor_dim"],
-        "params": outside["params"],
-        "learner": learner,
-    }
+    data["graph"] = {**_graph_header(name, outside), "learner": learner}
     return data
 
 
@@ -158,14 +162,7 @@ def iter_node_link(name: str, state: TGNGState) -> Iterator[bytes]:
     sg = SensorimotorGraph.from_state(state)
     scalars = state.scalars()
     outside = {key: scalars.pop(key) for key in _OUTSIDE_LEARNER if key in scalars}
-    graph = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "name": name,
-        "sensor_dim": outside["sensor_dim"],
-        "motor_dim": outside["motor_dim"],
-        "params": outside["params"],
-    }
+    graph = _graph_header(name, outside)
     head = _JSON.encode({"directed": True, "multigraph": False, "graph": graph})
     yield (head[:-2] + ',"learner":' + _JSON.encode(scalars)[:-1]).encode()
     for field in (*state.NODE_FIELDS, *state.EDGE_FIELDS):
