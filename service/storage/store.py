@@ -248,6 +248,12 @@ def load_state(session: Session, row: Map) -> TGNGState:
 
 
 # --------------------------------------------------------------------- state -> rows
+#: Rows per INSERT statement of :meth:`_Writer.insert`: one statement of many rows costs the
+#: driver and the database much less than as many statements of one row (a third less time
+#: for a large map's edges on SQLite), and 100 rows of 9 columns stay within SQLite's oldest
+#: limit of 999 parameters per statement.
+INSERT_ROWS = 100
+
 # Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
 EDGE_COLUMNS = (
     "source",
@@ -260,19 +266,32 @@ EDGE_COLUMNS = (
 )
 
 
+def _blobs(vectors: np.ndarray) -> list[bytes]:
+    """:func:`to_blob` of each row of a 2-D array, without a Python loop (each row viewed as
+    one opaque numpy item, whose Python value is its bytes)."""
+    rows = np.ascontiguousarray(vectors, dtype=F8)  # a row is at least one value
+    return rows.view(f"V{rows.shape[1] * 8}").ravel().tolist()
+
+
+def _edge_columns(state: TGNGState, rows: np.ndarray) -> list[list[Any]]:
+    """``id`` and :data:`EDGE_COLUMNS` of the edges at positions ``rows`` of a state, one list
+    of Python values per column."""
+    ends, exp, motors = state.edges[rows], state.experience[rows], state.motors[rows]
+    return [
+        state.edge_ids[rows].tolist(),
+        ends[:, 0].tolist(),
+        ends[:, 1].tolist(),
+        exp[:, 0].tolist(),
+        exp[:, 1].tolist(),
+        state.age[rows].tolist(),
+        _blobs(motors[:, 0]),
+        _blobs(motors[:, 1]),
+    ]
+
+
 def _edge_values(state: TGNGState, rows: np.ndarray) -> list[tuple[Any, ...]]:
     """``(id, *EDGE_COLUMNS)`` of the edges at positions ``rows`` of a state."""
-    ids = state.edge_ids[rows].tolist()
-    ends = state.edges[rows].tolist()
-    exp = state.experience[rows].tolist()
-    age = state.age[rows].tolist()
-    motors = np.ascontiguousarray(state.motors[rows], dtype=F8)
-    w = state.motor_dim * 8
-    fwd, bwd = motors[:, 0].tobytes(), motors[:, 1].tobytes()
-    return [
-        (i, u, v, a, b, g, fwd[k * w : (k + 1) * w], bwd[k * w : (k + 1) * w])
-        for k, (i, (u, v), (a, b), g) in enumerate(zip(ids, ends, exp, age, strict=True))
-    ]
+    return list(zip(*_edge_columns(state, rows), strict=True))
 
 
 def _write_header(row: Map, state: TGNGState) -> None:
@@ -300,24 +319,48 @@ class _Writer:
             self.conn.exec_driver_sql(sql.replace("?", self.mark), rows)
             self.rows += len(rows)
 
+    def insert(self, table: str, names: tuple[str, ...], columns: list[list[Any]]) -> None:
+        """INSERT of rows given column by column (one list of values per name), up to
+        :data:`INSERT_ROWS` rows per statement."""
+        width, n = len(names), len(columns[0])
+        flat: list[Any] = [None] * (width * n)
+        for j, column in enumerate(columns):
+            flat[j::width] = column
+        row = "(" + ", ".join([self.mark] * width) + ")"
+        head = f"INSERT INTO {table} ({', '.join(names)}) VALUES "
+        step = INSERT_ROWS * width
+        full = n // INSERT_ROWS * step
+        if full:
+            sql = head + ", ".join([row] * INSERT_ROWS)
+            self.conn.exec_driver_sql(
+                sql, [tuple(flat[lo : lo + step]) for lo in range(0, full, step)]
+            )
+        if full < len(flat):
+            sql = head + ", ".join([row] * (n % INSERT_ROWS))
+            self.conn.exec_driver_sql(sql, tuple(flat[full:]))
+        self.rows += n
+
     def insert_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
-        self.many(
-            "INSERT INTO nodes (map_id, idx, prototype) VALUES (?, ?, ?)",
-            [(map_id, int(i), state.nodes[i].astype(F8).tobytes()) for i in idx],
-        )
+        if len(idx):
+            self.insert(
+                "nodes",
+                ("map_id", "idx", "prototype"),
+                [[map_id] * len(idx), idx.tolist(), _blobs(state.nodes[idx])],
+            )
 
     def update_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
         self.many(
             "UPDATE nodes SET prototype = ? WHERE map_id = ? AND idx = ?",
-            [(state.nodes[i].astype(F8).tobytes(), map_id, int(i)) for i in idx],
+            [
+                (blob, map_id, i)
+                for blob, i in zip(_blobs(state.nodes[idx]), idx.tolist(), strict=True)
+            ],
         )
 
     def insert_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
-        marks = ", ".join("?" for _ in EDGE_COLUMNS)
-        self.many(
-            f"INSERT INTO edges (map_id, id, {', '.join(EDGE_COLUMNS)}) VALUES (?, ?, {marks})",
-            [(map_id, *values) for values in _edge_values(state, rows)],
-        )
+        if len(rows):
+            columns = _edge_columns(state, rows)
+            self.insert("edges", ("map_id", "id", *EDGE_COLUMNS), [[map_id] * len(rows), *columns])
 
     def update_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
         assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)

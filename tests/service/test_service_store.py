@@ -1,0 +1,64 @@
+"""The store's bulk writes: a state's rows, written several per statement, read back bit for bit."""
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.config import Settings
+from service.storage import db, store
+from tgng.state import TGNGState
+
+
+@pytest.fixture
+def factory(empty_database_url: str) -> Iterator[sessionmaker[Session]]:
+    """Sessions on a database of its own, migrated."""
+    engine = db.make_engine(Settings(database_url=empty_database_url))
+    db.upgrade(engine)
+    try:
+        yield db.make_sessionmaker(engine)
+    finally:
+        engine.dispose()
+
+
+def _state(n_nodes: int, n_edges: int, motor_dim: int = 3) -> TGNGState:
+    """A valid state of these sizes whose floats use every bit (zeros, -0.0, subnormals too)."""
+    rng = np.random.default_rng(n_nodes * 1000 + n_edges)
+    nodes = rng.standard_normal((n_nodes, 2)) * 10.0 ** rng.integers(-300, 300, (n_nodes, 2))
+    pairs = [(u, v) for u in range(n_nodes) for v in range(u + 1, n_nodes)]
+    edges = np.array(pairs[:n_edges], dtype=np.int64).reshape(-1, 2)
+    motors = rng.standard_normal((n_edges, 2, motor_dim))
+    if n_edges:
+        motors[0, 0] = [0.0, -0.0, 5e-324]  # bytes ending in zeros stay whole
+    return TGNGState(
+        params={},
+        sensor_dim=2,
+        motor_dim=motor_dim,
+        nodes=nodes,
+        edge_ids=np.arange(n_edges, dtype=np.int64) * 3 + 1,
+        edges=edges,
+        experience=rng.uniform(0, 1, (n_edges, 2)),
+        motors=motors,
+        age=rng.uniform(0, 50, n_edges),
+        next_edge_id=3 * n_edges + 1,
+        previous_winner=0 if n_nodes else -1,
+        previous_input=nodes[0] if n_nodes else None,
+        n_steps=n_nodes,
+    )
+
+
+@pytest.mark.parametrize(
+    ("n_nodes", "n_edges"),
+    [(0, 0), (1, 0), (15, 1), (100, 99), (101, store.INSERT_ROWS), (40, 2 * store.INSERT_ROWS + 7)],
+)
+def test_rows_round_trip_across_statements(
+    factory: sessionmaker[Session], n_nodes: int, n_edges: int
+) -> None:
+    state = _state(n_nodes, n_edges)
+    with factory() as session:
+        row = store.create_map(session, name="bulk", state=state)
+        session.commit()
+        map_id = row.id
+    _, loaded = store.read_map_state(factory, map_id)
+    assert loaded.differences(state) == []
