@@ -8,6 +8,8 @@ large map never builds its whole text, nor a Python object per node and edge, at
 import json
 import re
 from collections.abc import Iterator
+from itertools import chain
+from operator import itemgetter
 from typing import Any
 from xml.sax.saxutils import escape
 
@@ -116,20 +118,29 @@ _EDGE_ITEM_KEYS = ("source", "target", "motor", "experience")
 
 def _edges_agree(given: Any, state: TGNGState) -> bool:
     """Whether a snapshot's edge list equals (by ``==``) the one :func:`to_node_link` makes of
-    ``state``, compared as tuples rather than by building the networkx graph (a tenth of the
-    time on a large map)."""
+    ``state``, compared column by column rather than by building the networkx graph or a tuple
+    per edge (a large map's edge list is millions of values)."""
     sg = SensorimotorGraph.from_state(state)
     if not isinstance(given, list) or len(given) != len(sg.indices):
         return False
-    try:  # only objects have these keys; with all four, a total of 4 per item means no other
-        rows = [(e["source"], e["target"], e["motor"], e["experience"]) for e in given]
-    except (KeyError, TypeError, IndexError):
+    # Only objects have these keys; with all four, a length of 4 means no other key.
+    if not set(map(type, given)) <= {dict} or not set(map(len, given)) <= {len(_EDGE_ITEM_KEYS)}:
         return False
-    if sum(map(len, given)) != len(_EDGE_ITEM_KEYS) * len(given):
+    try:
+        source, target, motor, experience = (
+            list(map(itemgetter(key), given)) for key in _EDGE_ITEM_KEYS
+        )
+    except KeyError:
         return False
-    expected = zip(sg.sources.tolist(), sg.indices.tolist(), sg.motor.tolist(),
-                   sg.experience.tolist(), strict=True)
-    return rows == list(expected)
+    # A motor equals its expected list only if it is a list of as many values, each equal.
+    if not set(map(type, motor)) <= {list} or not set(map(len, motor)) <= {sg.motor.shape[1]}:
+        return False
+    return (
+        source == sg.sources.tolist()
+        and target == sg.indices.tolist()
+        and experience == sg.experience.tolist()
+        and list(chain.from_iterable(motor)) == sg.motor.ravel().tolist()
+    )
 
 
 #: Rows (nodes or edges) serialised per piece of a streamed export.

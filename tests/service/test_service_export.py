@@ -1,0 +1,79 @@
+"""The import's check of a snapshot's node-link edge list, column by column, against its rule."""
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from service.storage.export import _edges_agree, to_node_link
+from tgng.learner import TGNG
+from tgng.state import TGNGState
+from tgng.world import explore
+
+
+@pytest.fixture(scope="module")
+def snapshot() -> tuple[TGNGState, list[dict[str, Any]]]:
+    """A small learned state and its node-link edge list."""
+    tr = explore("empty", 400, seed=0)
+    state = TGNG(theta=0.4).partial_fit(tr.sensors, tr.motors, resets=tr.resets).get_state()
+    return state, to_node_link("m", state)["edges"]
+
+
+def _by_tuples(given: Any, expected: list[dict[str, Any]]) -> bool:
+    """The rule: every item a mapping of exactly the four keys, the rows equal by ``==``."""
+    keys = ("source", "target", "motor", "experience")
+    try:
+        rows = [tuple(e[k] for k in keys) for e in given]
+        if any(len(e) != len(keys) for e in given):
+            return False
+    except (KeyError, TypeError, IndexError):
+        return False
+    return rows == [tuple(e[k] for k in keys) for e in expected]
+
+
+def _set(i: int, key: str, value: Any) -> Callable[[list[Any]], None]:
+    return lambda edges: edges[i].__setitem__(key, value)
+
+
+EDITS: dict[str, Callable[[list[Any]], None]] = {
+    "none": lambda edges: None,
+    "one dropped": lambda edges: edges.pop(),
+    "two swapped": lambda edges: edges.insert(0, edges.pop(1)),
+    "a list for an item": lambda edges: edges.__setitem__(0, [0, 1, [0.0, 0.0], 1.0]),
+    "a string for an item": lambda edges: edges.__setitem__(-1, "edge"),
+    "a key missing": lambda edges: edges[0].pop("motor"),
+    "a key more": _set(0, "colour", 1),
+    "a key replaced": lambda edges: edges[2].update(colour=edges[2].pop("experience")),
+    "a short motor": lambda edges: edges[1]["motor"].pop(),
+    "a long motor": lambda edges: edges[1]["motor"].append(0.0),
+    "a motor not a list": _set(3, "motor", {"x": 0.0}),
+    "a motor value changed": lambda edges: edges[4]["motor"].__setitem__(0, 0.125),
+    "a source changed": lambda edges: edges[5].update(source=edges[5]["target"]),
+    "a float target": lambda edges: edges[0].update(target=float(edges[0]["target"])),
+    "an integer experience": _set(0, "experience", 7),
+    "a string experience": _set(0, "experience", "1.0"),
+    "no list": lambda edges: edges.clear(),
+}
+
+
+EQUAL = {"none", "a float target"}  # 3.0 == 3: the rule compares values, as JSON does
+
+
+@pytest.mark.parametrize("edit", EDITS)
+def test_edges_agree_as_the_row_rule_says(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]], edit: str
+) -> None:
+    state, expected = snapshot
+    given = copy.deepcopy(expected)
+    EDITS[edit](given)
+    assert _edges_agree(given, state) is _by_tuples(given, expected)
+    assert _edges_agree(given, state) is (edit in EQUAL)
+
+
+def test_edges_that_are_not_a_list_disagree(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]],
+) -> None:
+    state, expected = snapshot
+    assert not _edges_agree({"0": expected[0]}, state)
+    assert not _edges_agree(None, state)
