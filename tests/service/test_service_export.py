@@ -1,11 +1,15 @@
-"""The import's check of a snapshot's node-link edge list, column by column, against its rule."""
+"""The import's check of a snapshot's node-link edge list against its rule, and the parse of a
+large body with the garbage collector paused."""
 
 import copy
+import gc
 from collections.abc import Callable
 from typing import Any
 
+import orjson
 import pytest
 
+from service.domain.ingest import PAUSE_COLLECTOR_BYTES, loads_strict
 from service.storage.export import _edges_agree, to_node_link
 from tgng.learner import TGNG
 from tgng.state import TGNGState
@@ -77,3 +81,28 @@ def test_edges_that_are_not_a_list_disagree(
     state, expected = snapshot
     assert not _edges_agree({"0": expected[0]}, state)
     assert not _edges_agree(None, state)
+
+
+def test_a_large_body_is_parsed_with_the_collector_paused_and_resumed() -> None:
+    large = b"[" + b",".join([b"[0.5,1]"] * (PAUSE_COLLECTOR_BYTES // 7)) + b"]"
+    seen: list[bool] = []
+    real = orjson.loads
+
+    def loads(text: bytes | str) -> Any:
+        seen.append(gc.isenabled())
+        return real(text)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(orjson, "loads", loads)
+        assert len(loads_strict(large)) == PAUSE_COLLECTOR_BYTES // 7
+        assert loads_strict(b"[1]") == [1]
+        with pytest.raises(ValueError):
+            loads_strict(large[:-1])
+    assert seen == [False, True, False]
+    assert gc.isenabled()
+    gc.disable()  # left off when it was off
+    try:
+        loads_strict(large)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
