@@ -1,10 +1,8 @@
 """Parsing of a sensor stream (JSON body or NDJSON lines) into arrays, rejecting it whole on any
 bad line, with that line's number."""
 
-import gc
 import math
 import re
-import threading
 from dataclasses import dataclass
 from itertools import chain, islice
 from typing import Any
@@ -20,6 +18,7 @@ from service.exceptions import (
     TooManyObservations,
     UnsupportedMediaType,
 )
+from service.storage import collector
 from tgng.state import MAX_VALUE
 
 NDJSON_TYPES = frozenset({"application/x-ndjson", "application/ndjson", "application/jsonl"})
@@ -52,42 +51,16 @@ class ParsedStream:
         return len(self.lines)
 
 
-class _CollectorPause:
-    """The cyclic garbage collector off while at least one thread is inside (re-entrant, and
-    left off if it was off already)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._inside = 0
-        self._resume = False
-
-    def __enter__(self) -> None:
-        with self._lock:
-            if not self._inside:
-                self._resume = gc.isenabled()
-                gc.disable()
-            self._inside += 1
-
-    def __exit__(self, *exc: object) -> None:
-        with self._lock:
-            self._inside -= 1
-            if not self._inside and self._resume:
-                gc.enable()
-
-
-#: Parsing a large document builds millions of lists and dicts; the collector, triggered by
-#: their count, would walk them again and again (60% of a 100 MB snapshot's parse) and never
-#: find garbage: parsed JSON holds no cycles. It is paused while a body of this size or more
-#: is parsed.
+#: Bodies of this size or more are parsed with the garbage collector paused (see
+#: :mod:`service.storage.collector`).
 PAUSE_COLLECTOR_BYTES = 1 << 20
-_collector_pause = _CollectorPause()
 
 
 def loads_strict(text: bytes | str) -> Any:
     """Strict RFC 8259 JSON (orjson): NaN, Infinity and numbers beyond float64 are errors."""
     if len(text) < PAUSE_COLLECTOR_BYTES:
         return orjson.loads(text)
-    with _collector_pause:
+    with collector.paused:
         return orjson.loads(text)
 
 
