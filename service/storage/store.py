@@ -9,7 +9,8 @@ learner reports changed (``TGNG.take_changes``) and nothing else.
 """
 
 import threading
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, cast
 
 import numpy as np
 from sqlalchemy import Connection, Engine, delete, func, select
@@ -199,51 +200,67 @@ _EDGE_SELECT = (
 )
 
 
-def _fetch_all(session: Session, sql: str, map_id: int) -> list[Any]:
+def _fetch_array(session: Session, sql: str, map_id: int, dtype: np.dtype) -> np.ndarray:
     """Every row of one statement on the session's own DBAPI connection (so in its transaction),
-    as the driver's tuples: SQLAlchemy's processing of each row would cost several times the
-    database's work for the hundreds of thousands of rows of a large map."""
+    as a structured array of ``dtype`` filled row by row from the driver's tuples: SQLAlchemy's
+    processing of each row, or a Python object per value kept until the end, would cost
+    several times the database's work for the hundreds of thousands of rows of a large map."""
     conn = session.connection()
     mark = "?" if conn.dialect.paramstyle == "qmark" else "%s"
     cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
     try:
         cursor.execute(sql.replace("?", mark), (map_id,))
-        rows = list(cursor.fetchall())
+        return np.fromiter(cast(Iterable[Any], cursor), dtype=dtype)  # DB-API cursors iterate
     finally:
         cursor.close()
-    return rows
+
+
+def _joined(blobs: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """The float64 vectors of a column of blobs (an object array), as one array of ``shape``."""
+    return np.frombuffer(b"".join(blobs), dtype=F8).reshape(shape)
+
+
+# Node and edge rows as :func:`load_state` reads them (blobs as bytes objects, so that a blob
+# of the wrong length fails the reshape of their whole).
+_NODE_ROW = np.dtype([("idx", np.int64), ("prototype", object)])
+_EDGE_ROW = np.dtype(
+    [(c.key, np.int64) for c in _EDGE_SELECT[:3]]
+    + [(c.key, np.float64) for c in _EDGE_SELECT[3:6]]
+    + [(c.key, object) for c in _EDGE_SELECT[6:]]
+)
 
 
 def load_state(session: Session, row: Map) -> TGNGState:
     """The learner state of a map, read from its rows (not validated here: the learner does,
     and every state was validated before it was written)."""
     d, m = row.sensor_dim, row.motor_dim
-    node_rows = _fetch_all(
-        session, "SELECT idx, prototype FROM nodes WHERE map_id = ? ORDER BY idx", row.id
+    nodes = _fetch_array(
+        session, "SELECT idx, prototype FROM nodes WHERE map_id = ? ORDER BY idx", row.id,
+        _NODE_ROW,
     )
-    n = len(node_rows)
-    if any(idx != i for i, (idx, _) in enumerate(node_rows)):
+    n = len(nodes)
+    if not np.array_equal(nodes["idx"], np.arange(n)):
         raise RuntimeError(f"map {row.id}: node rows are not numbered 0..{n - 1}")
     columns = ", ".join(c.key for c in _EDGE_SELECT)
-    edge_rows = _fetch_all(
-        session, f"SELECT {columns} FROM edges WHERE map_id = ? ORDER BY id", row.id
+    edges = _fetch_array(
+        session, f"SELECT {columns} FROM edges WHERE map_id = ? ORDER BY id", row.id, _EDGE_ROW
     )
-    e = len(edge_rows)
-    cols = list(zip(*edge_rows, strict=True)) if e else [()] * len(_EDGE_SELECT)
+    e = len(edges)
+    motors = np.empty((e, 2, m), dtype=np.float64)
+    motors[:, 0] = _joined(edges["motor_forward"], (e, m))
+    motors[:, 1] = _joined(edges["motor_backward"], (e, m))
     scalars = dict(row.learner)
     prev = scalars.pop("previous_input", None)
-    return TGNGState(
+    return TGNGState.adopt(
         **{k: getattr(row, k) for k in _COLUMN_SCALARS},
         **scalars,
         previous_input=None if prev is None else np.array(prev, dtype=np.float64),
-        nodes=np.frombuffer(b"".join(p for _, p in node_rows), dtype=F8).reshape(n, d),
-        edge_ids=np.array(cols[0], dtype=np.int64),
-        edges=np.array([cols[1], cols[2]], dtype=np.int64).T.reshape(e, 2),
-        experience=np.array([cols[3], cols[4]], dtype=np.float64).T.reshape(e, 2),
-        age=np.array(cols[5], dtype=np.float64),
-        motors=np.frombuffer(
-            b"".join(f + b for f, b in zip(cols[6], cols[7], strict=True)), dtype=F8
-        ).reshape(e, 2, m),
+        nodes=_joined(nodes["prototype"], (n, d)).copy(),
+        edge_ids=edges["id"].copy(),
+        edges=np.stack([edges["source"], edges["target"]], axis=1),
+        experience=np.stack([edges["exp_forward"], edges["exp_backward"]], axis=1),
+        age=edges["age"].copy(),
+        motors=motors,
     )
 
 
