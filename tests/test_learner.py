@@ -199,6 +199,11 @@ def test_auto_theta_follows_the_geometric_mean_input_change():
         ({"max_age": 0}, "max_age must be"),
         ({"stall": -0.1}, "stall must be in"),
         ({"stall": float("nan")}, "stall must be in"),
+        ({"confidence": -1.0}, "confidence must be in"),
+        ({"confidence": float("nan")}, "confidence must be in"),
+        ({"confidence": 101.0}, "confidence must be in"),
+        ({"confidence_share": 0.0}, "confidence_share must be in"),
+        ({"confidence_share": 1.5}, "confidence_share must be in"),
     ],
 )
 def test_invalid_parameters_raise(params, message):
@@ -286,6 +291,24 @@ def test_min_share_hides_edges_with_little_experience_from_planning():
     assert pairs == [(0, 1), (0, 2), (1, 0), (3, 0)]
     assert g.to_networkx().number_of_edges() == 4
     assert SensorimotorGraph.from_state(state).indices.tolist() == g.indices.tolist()
+
+
+def test_the_learners_graph_carries_its_edge_confidence():
+    traj = explore("teleport", 5_000, seed=2)
+    model = TGNG(confidence=3.0, confidence_share=0.7).partial_fit(traj.sensors, traj.motors,
+                                                                    traj.resets)
+    g = model.graph()
+    want = SensorimotorGraph.from_edges(model.nodes_, model.edges_, model.experience_,
+                                        model.motors_, confidence=3.0, confidence_share=0.7)
+    assert np.array_equal(g.confidence, want.confidence)
+    assert np.array_equal(SensorimotorGraph.from_state(model.get_state()).confidence,
+                          want.confidence)
+    # kappa = min(1, s / .7)^3 from each out-edge's share of its node's largest experience
+    best = np.zeros(g.n_nodes)
+    np.maximum.at(best, g.sources, g.experience)
+    share = g.experience / best[g.sources]
+    assert g.confidence == pytest.approx(np.minimum(1.0, share / 0.7) ** 3, rel=1e-12)
+    assert 0 < g.confidence.min() < 1 and g.confidence.max() == 1.0
 
 
 def test_trajectory_association_shares_by_change_of_activity():

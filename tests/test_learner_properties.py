@@ -28,7 +28,9 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from tgng.exceptions import InvalidInput
+from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
+from tgng.planner import propagation_factors
 from tgng.state import MAX_COUNT, MAX_VALUE, TGNGState
 
 LONG = os.environ.get("TGNG_LONG_TESTS", "") not in ("", "0")
@@ -70,6 +72,8 @@ PARAMS = st.fixed_dictionaries({
     "auto_factor": st.floats(min_value=1e-3, max_value=1e3),
     "ageing": st.sampled_from(["steps", "transitions"]),
     "min_share": st.floats(min_value=0.0, max_value=1.0),
+    "confidence": st.floats(min_value=0.0, max_value=100.0),
+    "confidence_share": st.floats(min_value=5e-324, max_value=1.0),
     "adapt": st.floats(min_value=0.0, max_value=1.0),
 })
 
@@ -107,6 +111,9 @@ def check_state(state: TGNGState) -> None:
         assert a.size == 0 or np.abs(a).max() <= MAX_VALUE
     assert -1 <= state.previous_winner < n
     assert all(math.isfinite(v) for v in (state.error, state.input_change, state.n_changes))
+    # Every experienced edge stays traversable at planning, whatever its confidence.
+    factors = propagation_factors(SensorimotorGraph.from_state(state))
+    assert ((factors > 0) & (factors < 1)).all()
     # JSON text (no NaN or Infinity allowed in it) and back, bit for bit.
     text = json.dumps(state.to_json(), allow_nan=False)
     back = TGNGState.from_json(json.loads(text))

@@ -119,6 +119,44 @@ def test_plan_takes_the_cheaper_route_and_constraints_reroute_it():
     assert plan(g, 0, 3, Constraints(avoid_nodes={1}), gamma=0.9).nodes == [0, 2, 4, 3]
 
 
+def _shortcut_graph(confidence, dead_end):
+    """Node 0's out-edges: a direct edge to 1 seen once and an edge to 2 seen ten times; from
+    2 either a route 2 -> 3 -> 1 (each seen ten times) or, with ``dead_end``, nothing."""
+    nodes = np.column_stack([np.arange(4, dtype=float), np.zeros(4)])
+    edges = [[0, 1], [0, 2]] + ([] if dead_end else [[2, 3], [3, 1]])
+    exp = [[1.0, 0.0], [10.0, 0.0]] + ([] if dead_end else [[10.0, 0.0], [10.0, 0.0]])
+    mv = np.zeros((len(edges), 2, 2))
+    mv[:, 0, 0] = 1.0
+    return SensorimotorGraph.from_edges(nodes, edges, exp, mv, confidence=confidence,
+                                        confidence_share=0.5)
+
+
+def test_confidence_is_the_capped_share_to_the_power_c():
+    # out of node 0: shares 1/10 and 1, so kappa = min(1, .1 / .5)^3 = .008 and 1; the
+    # edges out of 2 and 3 are their nodes' only ones (share 1)
+    g = _shortcut_graph(3.0, dead_end=False)
+    assert g.indices[g.out_edges(0)].tolist() == [1, 2]
+    assert g.confidence.tolist() == pytest.approx([0.2**3, 1.0, 1.0, 1.0], rel=1e-15)
+    assert propagation_factors(g, gamma=0.9) == pytest.approx(0.9 * g.confidence, rel=1e-15)
+    # without confidence there is no array and every factor is gamma
+    plain = _shortcut_graph(0.0, dead_end=False)
+    assert plain.confidence is None
+    assert propagation_factors(plain, gamma=0.9).tolist() == [0.9] * 4
+
+
+def test_confidence_goes_round_a_doubted_edge_and_still_takes_a_lone_one():
+    # the paper takes the one-hop shortcut; with confidence its factor .9 * .008 is below the
+    # three hops .9^3 of the route the map trusts
+    assert plan(_shortcut_graph(0.0, dead_end=False), 0, 1).nodes == [0, 1]
+    p = plan(_shortcut_graph(3.0, dead_end=False), 0, 1)
+    assert p.nodes == [0, 2, 3, 1]
+    assert p.activation == pytest.approx(0.9**3, rel=1e-15)
+    # where the doubted edge is the only way, it is still taken, at its higher cost
+    lone = plan(_shortcut_graph(3.0, dead_end=True), 0, 1)
+    assert lone.nodes == [0, 1]
+    assert lone.cost == pytest.approx(-math.log(0.9 * 0.2**3), rel=1e-12)
+
+
 def test_unreachable_goal_says_whether_map_or_constraints_cut_it():
     g = graph_from(4, CHAIN)
     with pytest.raises(NoPath) as err:
@@ -258,10 +296,10 @@ CONSTRAINTS = [
 ]
 
 
-@pytest.fixture(scope="module")
-def small_map():
+@pytest.fixture(scope="module", params=[{}, {"confidence": 3.0}], ids=["plain", "confidence"])
+def small_map(request):
     tr = explore("teleport", 600, seed=3)
-    return TGNG().partial_fit(tr.sensors, tr.motors, resets=tr.resets).graph()
+    return TGNG(**request.param).partial_fit(tr.sensors, tr.motors, resets=tr.resets).graph()
 
 
 def _plans_from(g, start, constraints, gamma):

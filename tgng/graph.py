@@ -34,7 +34,7 @@ def _unique_pairs(edges: np.ndarray) -> bool:
 
 @dataclass(frozen=True, eq=False)
 class SensorimotorGraph:
-    """Traversable directed edges of a TGNG map in compressed sparse row form.
+    r"""Traversable directed edges of a TGNG map in compressed sparse row form.
 
     Attributes
     ----------
@@ -49,6 +49,10 @@ class SensorimotorGraph:
     experience : ndarray, shape (nnz,)
         Its experience; always > 0 (an edge is traversable only where it was
         experienced in that direction).
+    confidence : ndarray, shape (nnz,), or None
+        :math:`\kappa_{ij} \in (0, 1]`, the factor by which each out-edge's propagation
+        rate is lowered at planning (:func:`tgng.planner.propagation_factors`); None: 1 for
+        every edge (the paper).
 
     Arrays are read-only, so one graph can be shared by many threads.
     """
@@ -58,24 +62,34 @@ class SensorimotorGraph:
     indices: np.ndarray
     motor: np.ndarray
     experience: np.ndarray
+    confidence: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in ("nodes", "indptr", "indices", "motor", "experience"):
-            getattr(self, name).setflags(write=False)
+        for name in ("nodes", "indptr", "indices", "motor", "experience", "confidence"):
+            array = getattr(self, name)
+            if array is not None:
+                array.setflags(write=False)
 
     @classmethod
     def from_edges(cls, nodes: ArrayLike, edges: ArrayLike, experience: ArrayLike,
-                   motors: ArrayLike, *, min_share: float = 0.0) -> SensorimotorGraph:
-        """Build from a learner's undirected edge table.
+                   motors: ArrayLike, *, min_share: float = 0.0, confidence: float = 0.0,
+                   confidence_share: float = 0.5) -> SensorimotorGraph:
+        r"""Build from a learner's undirected edge table.
+
+        The share of a directed edge ``u -> v`` is :math:`s_{uv} = exp_{uv} / \max_w exp_{uw}`,
+        its experience over the largest experience among ``u``'s out-edges.
 
         Parameters
         ----------
         nodes : (N, d); edges : (E, 2) ``[u, v]``; experience : (E, 2)
             ``[exp_uv, exp_vu]``; motors : (E, 2, m) ``[mv_uv, mv_vu]``.
         min_share : float, default 0
-            A directed edge ``u -> v`` is kept only if its experience is at least
-            ``min_share`` times the largest experience among ``u``'s out-edges (the
-            learner's ``min_share``); with 0, every edge with experience > 0.
+            A directed edge ``u -> v`` is kept only if :math:`s_{uv} \ge` ``min_share``
+            (the learner's ``min_share``); with 0, every edge with experience > 0.
+        confidence, confidence_share : float, default 0 and 0.5
+            :math:`c` and :math:`s_0` of the edge confidence
+            :math:`\kappa_{uv} = \min(1, s_{uv} / s_0)^c` (the learner's parameters of
+            the same names); with :math:`c = 0` the graph has no ``confidence`` array.
 
         Raises
         ------
@@ -95,24 +109,37 @@ class SensorimotorGraph:
         mv = (np.concatenate([motors[:, 0], motors[:, 1]]) if m
               else np.zeros((0, 2)))
         keep = exp > 0
-        if min_share > 0 and keep.any():
+        share = None
+        if (min_share > 0 or confidence > 0) and keep.any():
             best = np.zeros(len(nodes))
             np.maximum.at(best, src, exp)
+            share = exp / np.where(keep, best[src], 1.0)  # s_uv; only read where exp > 0
             keep &= exp >= min_share * best[src]
         src, dst, exp, mv = src[keep], dst[keep], exp[keep], mv[keep]
         order = np.lexsort((dst, src))  # by source, then target: deterministic rows
         src, dst, exp, mv = src[order], dst[order], exp[order], mv[order]
+        kappa = None
+        if confidence > 0:
+            kept = share[keep][order] if share is not None else np.ones(len(src))
+            # kappa_uv = min(1, s_uv / s_0)^c, in (0, 1] since s_uv > 0 where exp_uv > 0;
+            # bounded below by the least positive float, so that -log kappa stays finite
+            # (min(s, s_0) / s_0 is min(1, s / s_0) without overflow for a tiny s_0)
+            capped = np.minimum(kept, confidence_share) / confidence_share
+            kappa = np.maximum(capped ** confidence, np.finfo(np.float64).smallest_subnormal)
         indptr = np.zeros(len(nodes) + 1, dtype=np.int64)
         np.cumsum(np.bincount(src, minlength=len(nodes)), out=indptr[1:])
         return cls(nodes=nodes, indptr=indptr, indices=dst.copy(), motor=mv.copy(),
-                   experience=exp.copy())
+                   experience=exp.copy(), confidence=kappa)
 
     @classmethod
     def from_state(cls, state: TGNGState) -> SensorimotorGraph:
         """Build from a learner state (:meth:`tgng.learner.TGNG.get_state`), with the
-        learner's ``min_share``."""
+        learner's ``min_share``, ``confidence`` and ``confidence_share``."""
+        p = state.params
         return cls.from_edges(state.nodes, state.edges, state.experience, state.motors,
-                              min_share=float(state.params.get("min_share", 0.0)))
+                              min_share=float(p.get("min_share", 0.0)),
+                              confidence=float(p.get("confidence", 0.0)),
+                              confidence_share=float(p.get("confidence_share", 0.5)))
 
     @property
     def n_nodes(self) -> int:

@@ -21,6 +21,9 @@ __all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 ASSOCIATIONS = ("winner", "trajectory")
 #: What an edge's age counts: steps its node wins, or changes of winner.
 AGEING = ("steps", "transitions")
+#: The largest ``confidence`` exponent: beyond it kappa of any edge short of the node's best
+#: is within rounding of 0, and the option is ``min_share`` in all but name.
+MAX_CONFIDENCE = 100.0
 
 
 class TGNG:
@@ -70,6 +73,20 @@ class TGNG:
         the out-edges of u. An edge laid by a single noisy flip of
         the winner is then ignored while the node's true edges have far more
         experience; 0 trusts every experienced edge (the paper).
+    confidence : float, default 0.0
+        :math:`c`, edge confidence at planning, a softer ``min_share``: with the share
+        :math:`s_{uv} = exp_{uv} / \max_w exp_{uw}` of an out-edge among those of u,
+        eq. 3 propagates through it with :math:`\gamma \kappa_{uv}` instead of
+        :math:`\gamma`, :math:`\kappa_{uv} = \min(1, s_{uv} / s_0)^c`
+        (:math:`s_0` = ``confidence_share``). An edge the node's traffic seldom takes
+        costs more hops (at :math:`\gamma = .9`, :math:`c = 3`, :math:`s_0 = .5`: about
+        20 hops more at :math:`s = .25`, 66 at :math:`s = .05`), so a plan goes round a
+        noisy flip across a wall when the map knows a way round, and still takes a rare
+        true edge, a doorway or a teleport, where it is the only way. The controller is
+        unchanged. 0 trusts every experienced edge alike (the paper).
+    confidence_share : float, default 0.5
+        :math:`s_0`: out-edges with at least this share are fully trusted
+        (:math:`\kappa = 1`).
     adapt : float, default 0.0
         The rate of GNG step 6, for the winner only: each step (but an
         insertion) the winner's prototype moves that fraction of the way to the input,
@@ -177,6 +194,8 @@ class TGNG:
         auto_factor: float = 0.8,
         ageing: str = "steps",
         min_share: float = 0.0,
+        confidence: float = 0.0,
+        confidence_share: float = 0.5,
         adapt: float = 0.0,
         stall: float = 0.0,
     ) -> None:
@@ -188,6 +207,8 @@ class TGNG:
         self.auto_factor = auto_factor
         self.ageing = ageing
         self.min_share = min_share
+        self.confidence = confidence
+        self.confidence_share = confidence_share
         self.adapt = adapt
         self.stall = stall
 
@@ -249,6 +270,11 @@ class TGNG:
             v = getattr(self, name)
             if not (is_real(v) and 0 <= v <= 1):
                 raise bad(f"{name} must be in [0, 1], got {v!r}")
+        if not (is_real(self.confidence) and math.isfinite(self.confidence)
+                and 0 <= self.confidence <= MAX_CONFIDENCE):
+            raise bad(f"confidence must be in [0, {MAX_CONFIDENCE}], got {self.confidence!r}")
+        if not (is_real(self.confidence_share) and 0 < self.confidence_share <= 1):
+            raise bad(f"confidence_share must be in (0, 1], got {self.confidence_share!r}")
         if not (is_real(self.stall) and 0 <= self.stall <= 1):
             raise bad(f"stall must be in [0, 1], got {self.stall!r}")
 
@@ -569,8 +595,10 @@ class TGNG:
     def graph(self) -> SensorimotorGraph:
         """The learned map as an immutable graph of traversable directed edges."""
         self._check_fitted()
-        return SensorimotorGraph.from_edges(self.nodes_, self.edges_, self.experience_,
-                                            self.motors_, min_share=float(self.min_share))
+        return SensorimotorGraph.from_edges(
+            self.nodes_, self.edges_, self.experience_, self.motors_,
+            min_share=float(self.min_share), confidence=float(self.confidence),
+            confidence_share=float(self.confidence_share))
 
     # ------------------------------------------------------ export / restore
     def get_state(self) -> TGNGState:

@@ -156,9 +156,10 @@ def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | Non
                         *, gamma: float = GAMMA) -> np.ndarray:
     r"""The factor :math:`\gamma_{ij}` of every out-edge of ``graph``, shape (nnz,).
 
-    :math:`\gamma_{ij} = \gamma (1 - \sum_k p_k s_{ij,k})`, where
+    :math:`\gamma_{ij} = \gamma \kappa_{ij} (1 - \sum_k p_k s_{ij,k})`, where
     :math:`s_{ij,k} = \max(\pm mv_{ij,a}, 0) / \|mv_{ij}\|_1` is the share of edge
-    :math:`ij`'s movement in penalised direction :math:`k` = (axis :math:`a`, sign).
+    :math:`ij`'s movement in penalised direction :math:`k` = (axis :math:`a`, sign), and
+    :math:`\kappa_{ij}` the edge's confidence (``graph.confidence``; 1 without it).
     Edges into avoided nodes get 0.
 
     Raises
@@ -171,6 +172,10 @@ def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | Non
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma must be in (0, 1), got {gamma!r}")
     factor = np.full(len(graph.indices), float(gamma))
+    if graph.confidence is not None:
+        # A map's own doubt about an edge, the same for every query: gamma kappa_ij < gamma,
+        # and > 0, so an edge the map doubts is dearer but still traversable.
+        factor *= graph.confidence
     if constraints is None:
         return factor
     motor_dim = graph.motor.shape[1]
