@@ -216,6 +216,31 @@ _GRAPHML_HEAD = (
 )
 
 
+def _row_template(head: str, keys: list[str], tail: str) -> str:
+    """A ``%``-format of one GraphML node or edge: ``head``, a ``<data>`` line per key (its
+    value a string: see :func:`_reprs`), ``tail``."""
+    return head + "".join(f'      <data key="{k}">%s</data>\n' for k in keys) + tail
+
+
+def _reprs(values: np.ndarray[Any, Any]) -> list[str]:
+    """``repr`` of each float of a 1-D array (as networkx writes a float), each distinct value
+    (bit for bit: -0.0 is not 0.0) formatted once: the experience of an edge takes a few dozen
+    values, and formatting a float is most of the time of a GraphML export."""
+    bits, inverse = np.unique(np.ascontiguousarray(values).view(np.int64), return_inverse=True)
+    texts = np.array(list(map(repr, bits.view(np.float64).tolist())), dtype=object)
+    return list(texts[inverse].tolist())
+
+
+def _filled(template: str, columns: list[list[Any]]) -> str:
+    """``template`` once per row of ``columns`` (one list of values per field), by one ``%``
+    of the whole batch: no Python code runs per row or per value."""
+    width, rows = len(columns), len(columns[0])
+    flat: list[Any] = [None] * (width * rows)
+    for j, column in enumerate(columns):
+        flat[j::width] = column
+    return (template * rows) % tuple(flat)
+
+
 def iter_graphml(name: str, state: TGNGState) -> Iterator[bytes]:
     """GraphML of the traversable graph (scalar attributes only: p0.. x y, experience, m0..),
     byte for byte what ``networkx.write_graphml`` writes for it, in pieces of at most
@@ -240,37 +265,24 @@ def iter_graphml(name: str, state: TGNGState) -> Iterator[bytes]:
     node_keys = [ids["node", f"p{k}"] for k in range(d)] if n else []
     if n and d >= 2:
         node_keys += [ids["node", "x"], ids["node", "y"]]
+    node = _row_template('    <node id="%d">\n', node_keys, "    </node>\n")
     for lo in range(0, n, BATCH_ROWS):
-        rows = sg.nodes[lo : lo + BATCH_ROWS].tolist()
-        out = []
-        for i, w in enumerate(rows, start=lo):
-            values = w + w[:2] if d >= 2 else w
-            out.append(f'    <node id="{i}">\n')
-            out.extend(
-                f'      <data key="{k}">{v!r}</data>\n'
-                for k, v in zip(node_keys, values, strict=True)
-            )
-            out.append("    </node>\n")
-        yield "".join(out).encode()
+        w = sg.nodes[lo : lo + BATCH_ROWS]
+        p = [_reprs(w[:, k]) for k in range(d)]
+        yield _filled(node, [list(range(lo, lo + len(w))), *p, *(p[:2] if d >= 2 else [])]).encode()
     if len(sg.sources):
         edge_keys = [ids["edge", "experience"], *(ids["edge", f"m{k}"] for k in range(m))]
+        edge = _row_template('    <edge source="%d" target="%d">\n', edge_keys, "    </edge>\n")
     for lo in range(0, len(sg.sources), BATCH_ROWS):
         hi = lo + BATCH_ROWS
-        out = []
-        for s, t, mv, ex in zip(
+        motor = sg.motor[lo:hi]
+        columns = [
             sg.sources[lo:hi].tolist(),
             sg.indices[lo:hi].tolist(),
-            sg.motor[lo:hi].tolist(),
-            sg.experience[lo:hi].tolist(),
-            strict=True,
-        ):
-            out.append(f'    <edge source="{s}" target="{t}">\n')
-            out.extend(
-                f'      <data key="{k}">{v!r}</data>\n'
-                for k, v in zip(edge_keys, [ex, *mv], strict=True)
-            )
-            out.append("    </edge>\n")
-        yield "".join(out).encode()
+            _reprs(sg.experience[lo:hi]),
+            *(_reprs(motor[:, k]) for k in range(m)),
+        ]
+        yield _filled(edge, columns).encode()
     tail = f'    <data key="d0">{escape(name)}</data>\n  </graph>\n</graphml>\n'
     yield tail.encode("utf-8", "xmlcharrefreplace")
 

@@ -1,16 +1,17 @@
-"""The import's check of a snapshot's node-link edge list against its rule, and the parse of a
-large body with the garbage collector paused."""
+"""The import's check of a snapshot's node-link edge list against its rule, the parse of a large
+body with the garbage collector paused, and the floats of a GraphML export."""
 
 import copy
 import gc
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import orjson
 import pytest
 
 from service.domain.ingest import PAUSE_COLLECTOR_BYTES, loads_strict
-from service.storage.export import _edges_agree, to_node_link
+from service.storage.export import _edges_agree, _reprs, to_node_link
 from tgng.learner import TGNG
 from tgng.state import TGNGState
 from tgng.world import explore
@@ -106,3 +107,10 @@ def test_a_large_body_is_parsed_with_the_collector_paused_and_resumed() -> None:
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def test_graphml_floats_are_each_values_repr_bit_for_bit() -> None:
+    values = [0.0, -0.0, 1.0, 0.1, 1e-05, -1e16, 5e-324, 0.1, -0.0, 1.7976931348623157e308]
+    array = np.array(values)
+    assert _reprs(array) == list(map(repr, values))
+    assert _reprs(np.stack([array, array], axis=1)[:, 1]) == list(map(repr, values))
