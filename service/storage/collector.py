@@ -1,10 +1,9 @@
-"""The cyclic garbage collector paused around bulk work that builds millions of objects and no
-cycles: parsing a large JSON body, fetching a large map's rows.
+"""The cyclic garbage collector paused around bulk work that builds millions of containers and
+no cycles (parsing a large JSON body, :func:`service.domain.ingest.loads_strict`).
 
-The collector runs whenever enough new containers (lists, dicts, tuples) have been allocated,
-and walks them; for a document or a result set of millions of them it walks them again and
-again and finds nothing (neither parsed JSON nor fetched rows can hold a cycle): 60% of the
-parse of a 100 MB snapshot, a quarter of reading a 96k-node map's rows.
+The collector runs whenever enough new containers (lists, dicts) have been allocated, and walks
+them; for a document of millions of them it walks them again and again and finds nothing
+(parsed JSON cannot hold a cycle): 60% of the parse of a 100 MB snapshot.
 """
 
 import gc
