@@ -270,6 +270,9 @@ def load_state(session: Session, row: Map) -> TGNGState:
 #: for a large map's edges on SQLite), and 100 rows of 9 columns stay within SQLite's oldest
 #: limit of 999 parameters per statement.
 INSERT_ROWS = 100
+#: Rows whose Python values exist at once while :meth:`_Writer.insert_edges` (or nodes) writes
+#: (a large map's rows as Python objects would be hundreds of MB).
+INSERT_BLOCK = 100 * INSERT_ROWS
 
 # Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
 EDGE_COLUMNS = (
@@ -358,11 +361,12 @@ class _Writer:
         self.rows += n
 
     def insert_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
-        if len(idx):
+        for lo in range(0, len(idx), INSERT_BLOCK):
+            block = idx[lo : lo + INSERT_BLOCK]
             self.insert(
                 "nodes",
                 ("map_id", "idx", "prototype"),
-                [[map_id] * len(idx), idx.tolist(), _blobs(state.nodes[idx])],
+                [[map_id] * len(block), block.tolist(), _blobs(state.nodes[block])],
             )
 
     def update_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
@@ -375,9 +379,10 @@ class _Writer:
         )
 
     def insert_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
-        if len(rows):
-            columns = _edge_columns(state, rows)
-            self.insert("edges", ("map_id", "id", *EDGE_COLUMNS), [[map_id] * len(rows), *columns])
+        for lo in range(0, len(rows), INSERT_BLOCK):
+            block = rows[lo : lo + INSERT_BLOCK]
+            columns = [[map_id] * len(block), *_edge_columns(state, block)]
+            self.insert("edges", ("map_id", "id", *EDGE_COLUMNS), columns)
 
     def update_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
         assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)

@@ -62,3 +62,14 @@ def test_rows_round_trip_across_statements(
         map_id = row.id
     _, loaded = store.read_map_state(factory, map_id)
     assert loaded.differences(state) == []
+
+
+def test_rows_round_trip_across_blocks(
+    factory: sessionmaker[Session], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(store, "INSERT_BLOCK", store.INSERT_ROWS + 50)
+    state = _state(260, 3 * store.INSERT_ROWS + 10)
+    with factory() as session:
+        map_id = store.create_map(session, name="blocks", state=state).id
+        session.commit()
+    assert store.read_map_state(factory, map_id)[1].differences(state) == []
