@@ -18,6 +18,7 @@ import numpy as np
 
 from service.exceptions import DegreeTooLarge, InvalidSnapshot, NotTwoDimensional, TooManyNodes
 from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
+from service.storage.store import interleave
 from tgng.exceptions import InvalidState
 from tgng.graph import SensorimotorGraph
 from tgng.state import MAX_VALUE, TGNGState
@@ -234,11 +235,7 @@ def _reprs(values: np.ndarray[Any, Any]) -> list[str]:
 def _filled(template: str, columns: list[list[Any]]) -> str:
     """``template`` once per row of ``columns`` (one list of values per field), by one ``%``
     of the whole batch: no Python code runs per row or per value."""
-    width, rows = len(columns), len(columns[0])
-    flat: list[Any] = [None] * (width * rows)
-    for j, column in enumerate(columns):
-        flat[j::width] = column
-    return (template * rows) % tuple(flat)
+    return (template * len(columns[0])) % tuple(interleave(columns))
 
 
 def iter_graphml(name: str, state: TGNGState) -> Iterator[bytes]:

@@ -293,6 +293,15 @@ def _blobs(vectors: np.ndarray) -> list[bytes]:
     return rows.view(f"V{rows.shape[1] * 8}").ravel().tolist()
 
 
+def interleave(columns: list[list[Any]]) -> list[Any]:
+    """The values of rows given column by column (lists of one length), row after row."""
+    width = len(columns)
+    flat: list[Any] = [None] * (width * len(columns[0]))
+    for j, column in enumerate(columns):
+        flat[j::width] = column
+    return flat
+
+
 def _edge_columns(state: TGNGState, rows: np.ndarray) -> list[list[Any]]:
     """``id`` and :data:`EDGE_COLUMNS` of the edges at positions ``rows`` of a state, one list
     of Python values per column."""
@@ -343,9 +352,7 @@ class _Writer:
         """INSERT of rows given column by column (one list of values per name), up to
         :data:`INSERT_ROWS` rows per statement."""
         width, n = len(names), len(columns[0])
-        flat: list[Any] = [None] * (width * n)
-        for j, column in enumerate(columns):
-            flat[j::width] = column
+        flat = interleave(columns)
         row = "(" + ", ".join([self.mark] * width) + ")"
         head = f"INSERT INTO {table} ({', '.join(names)}) VALUES "
         step = INSERT_ROWS * width
