@@ -449,3 +449,174 @@ def test_goal_field_equals_dijkstra_on_the_scipy_matrix_bit_for_bit():
             expected = np.exp(-dijkstra(rev, directed=True, indices=[goal])[0])
             got = goal_activation(g, goal, constraints)
             assert got.tobytes() == expected.tobytes()
+
+
+# ---------------------------------------------------------------- one plan, a partial search
+# plan() without a field searches from the goal only until the start is settled; the plans
+# must be the very ones the whole goal field gives.
+from tgng.planner import GAMMA, _hops_until, _plan_by_search, _reversed  # noqa: E402
+
+
+def _same_plan(got, want):
+    """Equal plans: the same nodes, motors and floats, bit for bit (the sign of 0 included)."""
+    assert got.nodes == want.nodes
+    assert got.motors.shape == want.motors.shape
+    assert got.motors.tobytes() == want.motors.tobytes()
+    for name in ("activation", "cost", "length"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert type(a) is type(b) is float
+        assert a == b and math.copysign(1, a) == math.copysign(1, b), name
+
+
+def _outcome(g, start, goal, constraints, gamma, field=None):
+    try:
+        return plan(g, start, goal, constraints, gamma=gamma, field=field)
+    except NoPath as exc:
+        return exc.reason, str(exc)
+
+
+def _assert_same_outcome(got, want):
+    if isinstance(want, tuple):
+        assert got == want
+    else:
+        _same_plan(got, want)
+
+
+def test_the_search_stops_at_the_start_and_the_walk_reads_only_settled_nodes():
+    # A chain 6 -> 5 -> ... -> 0 toward goal 0, and a branch 3 -> 7 -> 8 of nodes nearer to
+    # nothing: from start 2 the search needs the levels 0..2 only.
+    edges = [(i, i - 1, [-1.0, 0.0]) for i in range(1, 7)] + [(3, 7, [0.0, 1.0]),
+                                                             (7, 8, [0.0, 1.0])]
+    g = graph_from(9, edges)
+    rev = _reversed(g)
+    hops = np.full(9, -1, dtype=np.int64)
+    queue = np.empty(9, dtype=np.int64)
+    found = _hops_until(rev.indptr, rev.indices, 0, 2, np.zeros(9, dtype=bool), hops, queue)
+    assert sorted(queue[:found].tolist()) == [0, 1, 2]
+    assert hops.tolist() == [0, 1, 2] + [-1] * 6
+    p = plan(g, 2, 0)
+    _same_plan(p, plan(g, 2, 0, field=goal_field(g, 0)))
+    assert p.nodes == [2, 1, 0] and p.activation == 0.9 * 0.9
+    # node 3's out-edge to 7 leads to a node that never reaches the goal: never settled
+    _same_plan(plan(g, 3, 0), plan(g, 3, 0, field=goal_field(g, 0)))
+    with pytest.raises(NoPath) as err:
+        plan(g, 0, 8)
+    assert err.value.reason == "map"
+
+
+def test_a_neighbour_the_search_did_not_settle_offers_less_than_the_best_edge(small_map):
+    # The claim the partial walk rests on, on the whole field: for every node i at most as
+    # far from the goal as the start, every out-neighbour j farther than the start offers
+    # gamma_ij a_j < a_i, so it can never be i's best edge.
+    g = small_map
+    factor = propagation_factors(g)
+    for goal in range(0, g.n_nodes, 7):
+        a = goal_activation(g, goal)
+        for start in range(0, g.n_nodes, 5):
+            if not a[start] > 0:
+                continue
+            settled = a >= a[start]
+            for i in np.flatnonzero(settled):
+                out = np.arange(g.indptr[i], g.indptr[i + 1])
+                far = out[~settled[g.indices[out]]]
+                assert (factor[far] * a[g.indices[far]] < a[i]).all()
+
+
+def test_a_walk_the_search_cannot_vouch_for_falls_back_to_the_whole_field(monkeypatch):
+    # With gamma a hair below 1 the frontier's activation rounds to the start's, so the
+    # check cannot rule out node 0's edge to the far node 3: plan() computes the whole field.
+    g = graph_from(6, [(0, 1, [1.0, 0.0]), (1, 2, [1.0, 0.0]), (0, 3, [0.0, 1.0]),
+                       (3, 4, [0.0, 1.0]), (4, 5, [1.0, 0.0]), (5, 2, [1.0, 0.0])])
+    gamma = 1 - 2**-52
+    assert _plan_by_search(g, 0, 2, Constraints(), gamma) is None
+    import tgng.planner as planner
+
+    calls = []
+    real = planner.goal_field
+    monkeypatch.setattr(planner, "goal_field", lambda *a, **k: calls.append(a) or real(*a, **k))
+    p = plan(g, 0, 2, gamma=gamma)
+    assert len(calls) == 1 and p.nodes == [0, 1, 2]
+    _same_plan(p, plan(g, 0, 2, gamma=gamma, field=real(g, 2, gamma=gamma)))
+    # at the default gamma the search vouches for it
+    assert _plan_by_search(g, 0, 2, Constraints(), GAMMA).nodes == [0, 1, 2]
+
+
+def test_the_partial_search_keeps_plans_errors_and_their_order():
+    g = graph_from(4, CHAIN)
+    with pytest.raises(ValueError, match="gamma must be in"):
+        plan(g, 0, 2, gamma=1.0)
+    with pytest.raises(ValueError, match="direction"):
+        plan(g, 0, 2, Constraints({"up": 0.5}))
+    # an avoided start is refused before the gamma is checked, an avoided goal after
+    with pytest.raises(NoPath, match="start node 0"):
+        plan(g, 0, 2, Constraints(avoid_nodes={0}), gamma=1.0)
+    with pytest.raises(ValueError, match="gamma must be in"):
+        plan(g, 0, 2, Constraints(avoid_nodes={2}), gamma=1.0)
+    for c in (Constraints(avoid_nodes={2}), Constraints(avoid_nodes={2}, effort=0.1),
+              Constraints({"+x": 0.5}, avoid_nodes={2})):
+        with pytest.raises(NoPath) as err:
+            plan(g, 0, 2, c)
+        assert err.value.reason == "constraints"
+    # an effort that clips the start's activation at 0, and one that only lowers it
+    with pytest.raises(NoPath) as err:
+        plan(g, 0, 2, Constraints(effort=0.5))
+    assert err.value.reason == "constraints"
+    p = plan(g, 0, 2, Constraints(effort=0.1))
+    _same_plan(p, plan(g, 0, 2, Constraints(effort=0.1),
+                       field=goal_field(g, 2, Constraints(effort=0.1))))
+    # a start whose activation underflows to 0 has no plan, as with the field
+    long = graph_from(801, [(i, i + 1, [1.0, 0.0]) for i in range(800)])
+    with pytest.raises(NoPath):
+        plan(long, 0, 800, gamma=0.3)
+    assert goal_activation(long, 800, gamma=0.3)[0] == 0.0
+    # the goal itself: no hops, activation 1, cost -0.0
+    _same_plan(plan(g, 2, 2, Constraints(effort=0.1)), plan(g, 2, 2, field=goal_field(g, 2)))
+    _same_plan(plan(g, 2, 2, Constraints({"+x": 0.5})), plan(g, 2, 2, field=goal_field(g, 2)))
+
+
+@pytest.mark.parametrize(("constraints", "gamma"), [
+    *CONSTRAINTS,
+    (Constraints({"+x": 0.3}, avoid_nodes={5, 6, 40}, effort=0.002), 0.85),
+    (Constraints({"-x": 1.0, "+y": 1.0}), 0.9),
+])
+def test_plan_without_a_field_equals_plan_with_it_on_every_pair(small_map, constraints, gamma):
+    g = small_map
+    fields = goal_fields(g, range(g.n_nodes), constraints, gamma=gamma)
+    missing = 0
+    for f in fields:
+        for s in range(g.n_nodes):
+            want = _outcome(g, s, f.goal, constraints, gamma, field=f)
+            _assert_same_outcome(_outcome(g, s, f.goal, constraints, gamma), want)
+            missing += isinstance(want, tuple)
+    assert 0 < missing < g.n_nodes ** 2
+
+
+@pytest.mark.parametrize("confidence", [0.0, 2.0])
+def test_plan_without_a_field_equals_plan_with_it_on_a_larger_map(confidence):
+    # longer walks with more ties than the small map's, with and without edge confidence
+    traj = explore("teleport", 30_000, seed=3)
+    g = TGNG(confidence=confidence).partial_fit(traj.sensors, traj.motors, traj.resets).graph()
+    assert (g.confidence is None) == (confidence == 0.0)
+    rng = np.random.default_rng(5)
+    for constraints, gamma in [(None, 0.9), (Constraints({"+y": 0.7}), 0.9),
+                               (Constraints(avoid_nodes=range(0, g.n_nodes, 9)), 0.95),
+                               (Constraints(effort=0.001), 0.9)]:
+        for goal in rng.integers(0, g.n_nodes, 6).tolist():
+            f = goal_field(g, goal, constraints, gamma=gamma)
+            for s in rng.integers(0, g.n_nodes, 40).tolist():
+                _assert_same_outcome(_outcome(g, s, goal, constraints, gamma),
+                                     _outcome(g, s, goal, constraints, gamma, field=f))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_reachable_from_is_every_descendant(seed):
+    import networkx as nx
+
+    from tgng.planner import reachable_from
+
+    g = random_graph(np.random.default_rng(seed), 40)
+    nxg = g.to_networkx()
+    for start in range(g.n_nodes):
+        want = np.zeros(g.n_nodes, dtype=bool)
+        want[[start, *nx.descendants(nxg, start)]] = True
+        assert reachable_from(g, start).tolist() == want.tolist()

@@ -152,6 +152,13 @@ class Plan:
         return len(self.nodes) - 1
 
 
+def _check_gamma(gamma: float) -> None:
+    # gamma < 1 keeps activation strictly decreasing away from the goal, so that
+    # following it can never loop (gamma = 1 would make every node equally good).
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma!r}")
+
+
 def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | None = None,
                         *, gamma: float = GAMMA) -> np.ndarray:
     r"""The factor :math:`\gamma_{ij}` of every out-edge of ``graph``, shape (nnz,).
@@ -167,10 +174,7 @@ def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | Non
     ValueError
         If ``gamma`` is not in (0, 1) or a direction is malformed.
     """
-    # gamma < 1 keeps activation strictly decreasing away from the goal, so that
-    # following it can never loop (gamma = 1 would make every node equally good).
-    if not 0.0 < gamma < 1.0:
-        raise ValueError(f"gamma must be in (0, 1), got {gamma!r}")
+    _check_gamma(gamma)
     factor = np.full(len(graph.indices), float(gamma))
     if graph.confidence is not None:
         # A map's own doubt about an edge, the same for every query: gamma kappa_ij < gamma,
@@ -447,6 +451,11 @@ def propagate_activity(graph: SensorimotorGraph, goal: int, constraints: Constra
 
 def reachable_from(graph: SensorimotorGraph, start: int) -> np.ndarray:
     """Boolean mask of nodes reachable from ``start`` along traversable edges."""
+    if 0 <= start < graph.n_nodes:  # a compiled breadth-first search (no Python per edge)
+        hops = np.full(graph.n_nodes, -1, dtype=np.int64)
+        _breadth_first_hops(graph.indptr, graph.indices, int(start), hops)
+        reached: np.ndarray = hops >= 0
+        return reached
     seen = np.zeros(graph.n_nodes, dtype=bool)
     seen[start] = True
     stack = [start]
@@ -537,6 +546,14 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
         A precomputed :func:`goal_field` for this goal, constraints and gamma
         (planning many starts toward one goal then costs a walk per plan).
 
+    Notes
+    -----
+    Without a ``field`` the search from the goal stops once the start's activation is
+    final, and the walk reads only the nodes settled by then (every other out-neighbour
+    provably offers less than the best edge, a check made at every hop); where that check
+    cannot vouch for a hop, the whole :func:`goal_field` is computed. The plan is the same,
+    float for float, as with the goal field.
+
     Raises
     ------
     NodeNotFound
@@ -551,6 +568,9 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     if start in constraints.avoid_nodes:
         raise no_path(graph, start, goal, constraints)
     if field is None:
+        found = _plan_by_search(graph, start, goal, constraints, gamma)
+        if found is not None:
+            return found
         field = goal_field(graph, goal, constraints, gamma=gamma)
     elif field.goal != goal:
         raise ValueError(f"the field is toward node {field.goal}, not {goal}")
@@ -572,6 +592,268 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     act = float(a[start])
     return Plan(nodes=nodes, motors=graph.motor[edges], activation=act, cost=-math.log(act),
                 length=float(graph.motor_norm[edges].sum()))
+
+
+# ---------------------------------------------------------------- one plan, a partial search
+# A plan reads the activation of the nodes on its path and of their out-neighbours only. The
+# search from the goal settles nodes best first (highest activation, i.e. shortest distance
+# first), so it can stop once the start is settled: every node on the walk is then settled
+# (activation rises along the walk, so each is settled before the start), with the very value
+# the whole field gives it. A neighbour j not settled yet has a final activation at most the
+# search's frontier value a_f <= a_start <= a_i, so its edge offers gamma_ij a_j (- effort) at
+# most gamma_ij a_f < a_i, while the edge that set a_i offers a_i itself (up to rounding):
+# it cannot be the best edge. The walk checks this bound on every such edge, in floats
+# (`_walk_settled`); where it does not hold (only if gamma_ij rounds to 1, or activations
+# underflow), the plan is made from the whole field instead.
+
+#: Relative margin on the frontier activation exp(-d_f) of a search without effort: the exp
+#: of a larger distance is at most exp(-d_f) (1 + a few units in the last place).
+_FRONTIER_MARGIN = 1e-9
+
+
+@numba.njit(cache=True)
+def _hops_until(indptr, indices, goal, start, blocked, hops, queue):  # type: ignore[no-untyped-def]
+    """Breadth-first search from ``goal`` in a CSR graph, expanding no ``blocked`` node, until
+    every node as few hops from the goal as ``start`` is found (all of them, if the start is
+    never found). ``hops`` comes filled with -1; returns how many nodes were found
+    (``queue[:found]``, fewest hops first)."""
+    hops[goal] = 0
+    queue[0] = goal
+    head, tail = 0, 1
+    # the level whose expansion ends the search: one below the start's (-1: the goal is it)
+    last = -1 if start == goal else hops.shape[0]
+    while head < tail:
+        u = queue[head]
+        if hops[u] > last:
+            break
+        head += 1
+        if blocked[u]:
+            continue
+        for k in range(indptr[u], indptr[u + 1]):
+            v = indices[k]
+            if hops[v] < 0:
+                hops[v] = hops[u] + 1
+                queue[tail] = v
+                tail += 1
+                if v == start:
+                    last = hops[u]
+    return tail
+
+
+@numba.njit(cache=True)
+def _heap_push(keys, nodes, size, key, node):  # type: ignore[no-untyped-def]
+    """Push (key, node) on the binary min-heap ``keys[:size]``; returns the new size."""
+    i = size
+    while i > 0:
+        parent = (i - 1) // 2
+        if keys[parent] <= key:
+            break
+        keys[i] = keys[parent]
+        nodes[i] = nodes[parent]
+        i = parent
+    keys[i] = key
+    nodes[i] = node
+    return size + 1
+
+
+@numba.njit(cache=True)
+def _heap_pop(keys, nodes, size):  # type: ignore[no-untyped-def]
+    """Remove the least key of the binary min-heap ``keys[:size]``; returns it, its node and
+    the new size."""
+    key, node = keys[0], nodes[0]
+    size -= 1
+    last_key, last_node = keys[size], nodes[size]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= last_key:
+            break
+        keys[i] = keys[child]
+        nodes[i] = nodes[child]
+        i = child
+    if size > 0:
+        keys[i] = last_key
+        nodes[i] = last_node
+    return key, node, size
+
+
+@numba.njit(cache=True)
+def _distances_until(indptr, indices, order, weight, goal, start, dist, settled,  # type: ignore[no-untyped-def]
+                     found, keys, nodes):
+    """Dijkstra's search from ``goal`` in the reversed graph (row j: the sources i of the
+    out-edges i -> j, edge ``order[k]`` at position k), on ``weight`` per out-edge (inf: not
+    kept), until ``start`` is settled. ``dist`` comes filled with inf; each node is relaxed
+    as scipy relaxes it (``d_u + w < d_v``), so a settled distance is scipy's float. Returns
+    how many nodes were settled (``found[:count]``) and the least key left (a lower bound
+    on every other node's distance; inf if none is left)."""
+    dist[goal] = 0.0
+    size = _heap_push(keys, nodes, 0, 0.0, goal)
+    count = 0
+    while size > 0:
+        d, u, size = _heap_pop(keys, nodes, size)
+        if settled[u]:
+            continue
+        settled[u] = True
+        found[count] = u
+        count += 1
+        if u == start:
+            break
+        for k in range(indptr[u], indptr[u + 1]):
+            w = weight[order[k]]
+            if w == math.inf:
+                continue
+            v = indices[k]
+            nd = d + w
+            if nd < dist[v]:
+                dist[v] = nd
+                size = _heap_push(keys, nodes, size, nd, v)
+    return count, keys[0] if size > 0 else math.inf
+
+
+@numba.njit(cache=True)
+def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act, settled,  # type: ignore[no-untyped-def]
+                  keys, nodes):
+    """:func:`_activation_with_effort`'s label-setting search, compiled, until ``start`` is
+    settled (the same floats: :math:`a_i = \\gamma_{ij} a_j - e \\|mv_{ij}\\|` at each
+    relaxation). Returns the highest tentative activation left (an upper bound on every node
+    not settled; 0 if none is left)."""
+    act[goal] = 1.0
+    size = _heap_push(keys, nodes, 0, -1.0, goal)
+    while size > 0:
+        neg, j, size = _heap_pop(keys, nodes, size)
+        if settled[j]:
+            continue
+        settled[j] = True
+        if j == start:
+            break
+        for k in range(indptr[j], indptr[j + 1]):
+            i = indices[k]
+            e = order[k]
+            a = factor[e] * -neg - effort * norm[e]
+            if a > act[i] and not settled[i]:
+                act[i] = a
+                size = _heap_push(keys, nodes, size, -a, i)
+    return -keys[0] if size > 0 else 0.0
+
+
+@numba.njit(cache=True)
+def _walk_settled(indptr, indices, factor, gamma, blocked, effort, norm, act, settled,  # type: ignore[no-untyped-def]
+                  bound, start, goal, edges):
+    """:func:`plan`'s walk from ``start`` on the settled part of a field: at each node the
+    first out-edge of highest :math:`\\gamma_{ij} a_j - e \\|mv_{ij}\\|` (``factor[e]``,
+    or ``gamma`` and 0 into a ``blocked`` node when ``factor`` is empty). An edge into a node
+    not settled offers at most the same term with ``bound`` for :math:`a_j`; the walk vouches
+    for a hop only if every such edge offers less than the best settled one. Fills
+    ``edges[:hops]``; returns the hops, or -1 where it cannot vouch for one."""
+    uniform = factor.shape[0] == 0
+    i = start
+    h = 0
+    while i != goal:
+        best_e = -1
+        best = 0.0
+        reach = -math.inf  # the most an edge into a node not settled may offer
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            f = (0.0 if blocked[j] else gamma) if uniform else factor[e]
+            if settled[j]:
+                score = f * act[j] - effort * norm[e]
+                if best_e < 0 or score > best:
+                    best = score
+                    best_e = e
+            else:
+                reach = max(reach, f * bound - effort * norm[e])
+        if best_e < 0 or not reach < best or h >= edges.shape[0]:
+            return -1
+        edges[h] = best_e
+        h += 1
+        i = indices[best_e]
+    return h
+
+
+def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints,
+                    gamma: float) -> Plan | None:
+    """:func:`plan` without a field, from a search from the goal that stops once the start is
+    settled (see above); None where the walk cannot vouch for a hop.
+
+    Raises
+    ------
+    ValueError
+        As :func:`propagation_factors`.
+    NoPath
+        As :func:`plan` (the start is not avoided: the caller checked).
+    """
+    n = graph.n_nodes
+    effort = constraints.effort
+    uniform = (graph.confidence is None and not constraints.direction_penalties
+               and effort == 0.0)
+    if uniform:
+        _check_gamma(gamma)
+        factor = np.empty(0)
+    else:
+        factor = propagation_factors(graph, constraints, gamma=gamma)
+    if goal in constraints.avoid_nodes:  # _fixed_point's activation is then 0 everywhere
+        raise no_path(graph, start, goal, constraints)
+    blocked = np.zeros(n, dtype=np.bool_)
+    if uniform and constraints.avoid_nodes:
+        blocked[[v for v in constraints.avoid_nodes if 0 <= v < n]] = True
+    rev = _reversed(graph)
+    settled = np.zeros(n, dtype=np.bool_)
+    act = np.zeros(n)
+    if uniform:
+        # as _uniform_distances: the distance of a node h hops away is the sum of h weights
+        # -log gamma, left to right, the weight as -np.log gives it on the factors' array
+        hops = np.full(n, -1, dtype=np.int64)
+        queue = np.empty(n, dtype=np.int64)
+        found = queue[:_hops_until(rev.indptr, rev.indices, goal, start, blocked, hops, queue)]
+        if hops[start] < 0:
+            raise no_path(graph, start, goal, constraints)
+        weight = float(-np.log(np.full(1, float(gamma)))[0])
+        sums = np.zeros(int(hops[start]) + 2)
+        for h in range(1, len(sums)):
+            sums[h] = sums[h - 1] + weight
+        settled[found] = True
+        act[found] = np.exp(-sums[hops[found]])
+        # every node not found is more than the start's hops away: at least sums[-1]
+        frontier = sums[-1]
+    elif effort == 0.0:
+        keep = factor > 0
+        weight_of = np.full(len(factor), math.inf)
+        weight_of[keep] = -np.log(factor[keep])
+        dist = np.full(n, math.inf)
+        order_found = np.empty(n, dtype=np.int64)
+        heap_keys = np.empty(len(factor) + 1)
+        heap_nodes = np.empty(len(factor) + 1, dtype=np.int64)
+        count, frontier = _distances_until(rev.indptr, rev.indices, rev.order, weight_of, goal,
+                                           start, dist, settled, order_found, heap_keys,
+                                           heap_nodes)
+        found = order_found[:count]
+        act[found] = np.exp(-dist[found])
+    else:
+        heap_keys = np.empty(len(factor) + 1)
+        heap_nodes = np.empty(len(factor) + 1, dtype=np.int64)
+        bound = _effort_until(rev.indptr, rev.indices, rev.order, factor, effort,
+                              graph.motor_norm, goal, start, act, settled, heap_keys,
+                              heap_nodes)
+    if effort == 0.0:
+        # a_j = exp(-d_j) <= exp(-frontier) for every node not settled (exp is accurate to
+        # an ulp or two, well within the margin)
+        bound = float(np.exp(-np.full(1, frontier))[0]) * (1.0 + _FRONTIER_MARGIN)
+    a_start = float(act[start])
+    if not a_start > 0:
+        raise no_path(graph, start, goal, constraints)
+    edges = np.empty(n, dtype=np.int64)
+    h = _walk_settled(graph.indptr, graph.indices, factor, float(gamma), blocked, effort,
+                      graph.motor_norm, act, settled, bound, start, goal, edges)
+    if h < 0:
+        return None
+    edges = edges[:h]
+    nodes = [start, *graph.indices[edges].tolist()]
+    return Plan(nodes=nodes, motors=graph.motor[edges], activation=a_start,
+                cost=-math.log(a_start), length=float(graph.motor_norm[edges].sum()))
 
 
 # ---------------------------------------------------------------- many plans at once
