@@ -56,6 +56,12 @@ from tgng.planner import (
 QUICK_AVOID_NODES = 256
 # Nearest nodes that /locate may return and still be answered on the event loop.
 QUICK_K = 64
+# Up to this many nodes a /plan toward a goal whose field is not cached computes the goal field
+# (a fraction of a millisecond) and caches it for the next /plan or /act toward that goal.
+# Beyond, the first /plan toward a goal searches from it only until the start's activation is
+# final (tgng.planner.plan without a field: 3.6 instead of 18 ms at 96,000 nodes), and a second
+# /plan toward it, within the view's last cache_size new goals, computes and caches the field.
+WHOLE_FIELD_MAX_NODES = 4096
 
 
 def quick_to_prepare(view: MapView, body: PlanRequest | ActRequest) -> bool:
@@ -222,7 +228,10 @@ def locate(view: MapView, body: LocateRequest, max_k: int) -> LocateResult:
 def plan_route(q: Resolved) -> PlanPublic:
     """The library's plan from start to goal under the constraints (or its ``NoPath``)."""
     view, start, goal = q.view, q.start, q.goal
-    p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
+    if view.n_nodes <= WHOLE_FIELD_MAX_NODES or view.has(q.key) or view.seen(q.key):
+        p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma, field=field(q))
+    else:  # the same plan, from a search that stops at the start
+        p = plan(view.graph, start, goal, q.constraints, gamma=q.body.gamma)
     return PlanPublic.model_construct(
         version=view.version,
         start_node=start,

@@ -51,6 +51,8 @@ class MapView:
     # A key's entry is in the cache from the moment one thread starts computing it: the others
     # wait for that result instead of computing it again.
     _cache: OrderedDict[Hashable, Future[Any]] = field(default_factory=OrderedDict, repr=False)
+    # The keys passed to seen(), the last cache_size of them.
+    _seen: OrderedDict[Hashable, None] = field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
@@ -84,6 +86,18 @@ class MapView:
         with self._lock:
             entry = self._cache.get(key)
         return entry is not None and entry.done()
+
+    def seen(self, key: Hashable) -> bool:
+        """Whether ``key`` was passed to :meth:`seen` before on this version (of the last
+        ``cache_size`` keys passed); it is remembered from now on."""
+        with self._lock:
+            if key in self._seen:
+                self._seen.move_to_end(key)
+                return True
+            self._seen[key] = None
+            while len(self._seen) > self.cache_size:
+                self._seen.popitem(last=False)
+            return False
 
     def cached(self, key: Hashable, compute: Callable[[], Any]) -> Any:
         """``compute()`` once per key on this version, however many threads ask at once."""
