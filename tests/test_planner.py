@@ -620,3 +620,16 @@ def test_reachable_from_is_every_descendant(seed):
         want = np.zeros(g.n_nodes, dtype=bool)
         want[[start, *nx.descendants(nxg, start)]] = True
         assert reachable_from(g, start).tolist() == want.tolist()
+
+
+def test_a_confident_maps_weights_are_kept_for_two_gammas():
+    from tgng.planner import _WEIGHTS
+
+    g = _shortcut_graph(3.0, dead_end=False)
+    for gamma in (0.9, 0.8, 0.7, 0.8):
+        p = plan(g, 0, 1, gamma=gamma)
+        _same_plan(p, plan(g, 0, 1, gamma=gamma, field=goal_field(g, 1, gamma=gamma)))
+    assert list(_WEIGHTS[g]) == [0.7, 0.8]  # the least recent first
+    kept = _WEIGHTS[g][0.8]
+    assert not kept.factor.flags.writeable and not kept.reversed.flags.writeable
+    assert kept.factor.tobytes() == propagation_factors(g, gamma=0.8).tobytes()

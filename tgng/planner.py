@@ -184,8 +184,7 @@ def propagation_factors(graph: SensorimotorGraph, constraints: Constraints | Non
         return factor
     motor_dim = graph.motor.shape[1]
     if constraints.direction_penalties:
-        l1 = np.abs(graph.motor).sum(axis=1)
-        safe = np.where(l1 > 0, l1, 1.0)
+        safe = _motor_l1(graph)
         loss = np.zeros(len(factor))
         for key, p in constraints.direction_penalties.items():
             axis, sign = parse_direction(key, motor_dim)
@@ -269,19 +268,81 @@ class _Reversed:
 
 # Computed once per graph (a sort of every edge), not once per goal.
 _REVERSED: weakref.WeakKeyDictionary[SensorimotorGraph, _Reversed] = weakref.WeakKeyDictionary()
-_REVERSED_LOCK = threading.Lock()
+_GRAPH_CACHE_LOCK = threading.Lock()
 
 
 def _reversed(graph: SensorimotorGraph) -> _Reversed:
-    with _REVERSED_LOCK:
+    with _GRAPH_CACHE_LOCK:
         found = _REVERSED.get(graph)
     if found is None:
         order = np.lexsort((graph.sources, graph.indices))
         indptr = np.zeros(graph.n_nodes + 1, dtype=np.int32)
         np.cumsum(np.bincount(graph.indices, minlength=graph.n_nodes), out=indptr[1:])
         found = _Reversed(order, indptr, graph.sources[order].astype(np.int32))
-        with _REVERSED_LOCK:
+        with _GRAPH_CACHE_LOCK:
             _REVERSED[graph] = found
+    return found
+
+
+# The L1 norm of each out-edge's motor vector (1 where it is 0), once per graph: a penalised
+# direction's share divides by it, and summing the rows of the (nnz, m) motors is slow.
+_MOTOR_L1: weakref.WeakKeyDictionary[SensorimotorGraph, np.ndarray] = weakref.WeakKeyDictionary()
+
+
+def _motor_l1(graph: SensorimotorGraph) -> np.ndarray:
+    with _GRAPH_CACHE_LOCK:
+        found = _MOTOR_L1.get(graph)
+    if found is None:
+        l1 = np.abs(graph.motor).sum(axis=1)
+        found = np.where(l1 > 0, l1, 1.0)
+        found.setflags(write=False)
+        with _GRAPH_CACHE_LOCK:
+            _MOTOR_L1[graph] = found
+    return found
+
+
+@dataclass(frozen=True)
+class _Weights:
+    """A graph's propagation factors without constraints, and their Dijkstra weights."""
+
+    factor: np.ndarray  # propagation_factors(graph, gamma=gamma), in edge order
+    reversed: np.ndarray  # -log of each, in the order of the reversed graph (_Reversed.order)
+
+
+# A map with edge confidence has a factor per edge; its weights are the same for every query
+# without direction penalties, so they are kept for the last few gammas of each graph.
+_WEIGHTS: weakref.WeakKeyDictionary[SensorimotorGraph, dict[float, _Weights]] = (
+    weakref.WeakKeyDictionary())
+_WEIGHTS_PER_GRAPH = 2
+
+
+def _reversed_weights(graph: SensorimotorGraph, factor: np.ndarray) -> np.ndarray:
+    """``-np.log`` of each out-edge's factor in the order of the reversed graph; inf where the
+    factor is 0 (an edge no search may take), as ``_fixed_point`` leaves such edges out."""
+    in_order = factor[_reversed(graph).order]
+    weight = np.full(len(in_order), math.inf)
+    kept = in_order > 0
+    weight[kept] = -np.log(in_order[kept])
+    return weight
+
+
+def _unconstrained_weights(graph: SensorimotorGraph, gamma: float) -> _Weights:
+    with _GRAPH_CACHE_LOCK:
+        kept = _WEIGHTS.get(graph)
+        found = kept.pop(gamma, None) if kept is not None else None
+        if kept is not None and found is not None:
+            kept[gamma] = found  # the most recent last
+    if found is None:
+        factor = propagation_factors(graph, gamma=gamma)
+        found = _Weights(factor, _reversed_weights(graph, factor))
+        found.factor.setflags(write=False)
+        found.reversed.setflags(write=False)
+        with _GRAPH_CACHE_LOCK:
+            kept = _WEIGHTS.setdefault(graph, {})
+            kept.pop(gamma, None)
+            kept[gamma] = found
+            while len(kept) > _WEIGHTS_PER_GRAPH:
+                del kept[next(iter(kept))]
     return found
 
 
@@ -682,14 +743,14 @@ def _heap_pop(keys, nodes, size):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def _distances_until(indptr, indices, order, weight, goal, start, dist, settled,  # type: ignore[no-untyped-def]
-                     found, keys, nodes):
+def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settled, found,  # type: ignore[no-untyped-def]
+                     keys, nodes):
     """Dijkstra's search from ``goal`` in the reversed graph (row j: the sources i of the
-    out-edges i -> j, edge ``order[k]`` at position k), on ``weight`` per out-edge (inf: not
-    kept), until ``start`` is settled. ``dist`` comes filled with inf; each node is relaxed
-    as scipy relaxes it (``d_u + w < d_v``), so a settled distance is scipy's float. Returns
-    how many nodes were settled (``found[:count]``) and the least key left (a lower bound
-    on every other node's distance; inf if none is left)."""
+    out-edges i -> j), on ``weight`` per position of it (inf: an edge not kept), expanding no
+    ``blocked`` node, until ``start`` is settled. ``dist`` comes filled with inf; each node
+    is relaxed as scipy relaxes it (``d_u + w < d_v``), so a settled distance is scipy's
+    float. Returns how many nodes were settled (``found[:count]``) and the least key left (a
+    lower bound on every other node's distance; inf if none is left)."""
     dist[goal] = 0.0
     size = _heap_push(keys, nodes, 0, 0.0, goal)
     count = 0
@@ -702,8 +763,10 @@ def _distances_until(indptr, indices, order, weight, goal, start, dist, settled,
         count += 1
         if u == start:
             break
+        if blocked[u]:
+            continue
         for k in range(indptr[u], indptr[u + 1]):
-            w = weight[order[k]]
+            w = weight[k]
             if w == math.inf:
                 continue
             v = indices[k]
@@ -744,8 +807,8 @@ def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act
 def _walk_settled(indptr, indices, factor, gamma, blocked, effort, norm, act, settled,  # type: ignore[no-untyped-def]
                   bound, start, goal, edges):
     """:func:`plan`'s walk from ``start`` on the settled part of a field: at each node the
-    first out-edge of highest :math:`\\gamma_{ij} a_j - e \\|mv_{ij}\\|` (``factor[e]``,
-    or ``gamma`` and 0 into a ``blocked`` node when ``factor`` is empty). An edge into a node
+    first out-edge of highest :math:`\\gamma_{ij} a_j - e \\|mv_{ij}\\|` (``factor[e]``, or
+    ``gamma`` when ``factor`` is empty; 0 into a ``blocked`` node). An edge into a node
     not settled offers at most the same term with ``bound`` for :math:`a_j`; the walk vouches
     for a hop only if every such edge offers less than the best settled one. Fills
     ``edges[:hops]``; returns the hops, or -1 where it cannot vouch for one."""
@@ -758,7 +821,7 @@ def _walk_settled(indptr, indices, factor, gamma, blocked, effort, norm, act, se
         reach = -math.inf  # the most an edge into a node not settled may offer
         for e in range(indptr[i], indptr[i + 1]):
             j = indices[e]
-            f = (0.0 if blocked[j] else gamma) if uniform else factor[e]
+            f = 0.0 if blocked[j] else (gamma if uniform else factor[e])
             if settled[j]:
                 score = f * act[j] - effort * norm[e]
                 if best_e < 0 or score > best:
@@ -788,18 +851,25 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
     """
     n = graph.n_nodes
     effort = constraints.effort
-    uniform = (graph.confidence is None and not constraints.direction_penalties
-               and effort == 0.0)
-    if uniform:
-        _check_gamma(gamma)
-        factor = np.empty(0)
-    else:
+    blocked = np.zeros(n, dtype=np.bool_)
+    weights = None
+    uniform = False
+    if constraints.direction_penalties or effort > 0:
         factor = propagation_factors(graph, constraints, gamma=gamma)
+    else:
+        # The factors are gamma (breadth-first) or the graph's own, kept per gamma; an avoided
+        # node only cuts the edges into it: the search expands none, and the walk gives the
+        # edges into one the factor 0, as propagation_factors does.
+        _check_gamma(gamma)
+        blocked[[v for v in constraints.avoid_nodes if 0 <= v < n]] = True
+        uniform = graph.confidence is None
+        if uniform:
+            factor = np.empty(0)
+        else:
+            weights = _unconstrained_weights(graph, float(gamma))
+            factor = weights.factor
     if goal in constraints.avoid_nodes:  # _fixed_point's activation is then 0 everywhere
         raise no_path(graph, start, goal, constraints)
-    blocked = np.zeros(n, dtype=np.bool_)
-    if uniform and constraints.avoid_nodes:
-        blocked[[v for v in constraints.avoid_nodes if 0 <= v < n]] = True
     rev = _reversed(graph)
     settled = np.zeros(n, dtype=np.bool_)
     act = np.zeros(n)
@@ -811,23 +881,21 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
         found = queue[:_hops_until(rev.indptr, rev.indices, goal, start, blocked, hops, queue)]
         if hops[start] < 0:
             raise no_path(graph, start, goal, constraints)
-        weight = float(-np.log(np.full(1, float(gamma)))[0])
+        step = float(-np.log(np.full(1, float(gamma)))[0])
         sums = np.zeros(int(hops[start]) + 2)
         for h in range(1, len(sums)):
-            sums[h] = sums[h - 1] + weight
+            sums[h] = sums[h - 1] + step
         settled[found] = True
         act[found] = np.exp(-sums[hops[found]])
         # every node not found is more than the start's hops away: at least sums[-1]
         frontier = sums[-1]
     elif effort == 0.0:
-        keep = factor > 0
-        weight_of = np.full(len(factor), math.inf)
-        weight_of[keep] = -np.log(factor[keep])
+        weight = weights.reversed if weights is not None else _reversed_weights(graph, factor)
         dist = np.full(n, math.inf)
         order_found = np.empty(n, dtype=np.int64)
         heap_keys = np.empty(len(factor) + 1)
         heap_nodes = np.empty(len(factor) + 1, dtype=np.int64)
-        count, frontier = _distances_until(rev.indptr, rev.indices, rev.order, weight_of, goal,
+        count, frontier = _distances_until(rev.indptr, rev.indices, weight, blocked, goal,
                                            start, dist, settled, order_found, heap_keys,
                                            heap_nodes)
         found = order_found[:count]
