@@ -88,8 +88,7 @@ class MapView:
         return entry is not None and entry.done()
 
     def seen(self, key: Hashable) -> bool:
-        """Whether ``key`` was passed to :meth:`seen` before on this version (of the last
-        ``cache_size`` keys passed); it is remembered from now on."""
+        """Whether ``key`` was passed here before on this version (the last cache_size kept)."""
         with self._lock:
             if key in self._seen:
                 self._seen.move_to_end(key)
