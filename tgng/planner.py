@@ -243,9 +243,11 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
     cost = _effort_costs(graph, constraints)
     if cost is None:
         keep = factor > 0
+        kept = factor[keep]
         # Reversed graph: an edge j <- i of weight -log gamma_ij, > 0 since gamma_ij < 1
-        # (scipy would read an explicit 0 as "no edge").
-        weight = -np.log(factor[keep])
+        # (scipy would read an explicit 0 as "no edge"); one factor has one weight.
+        one = len(kept) > 0 and bool((kept == kept[0]).all())
+        weight = -np.log(kept[:1] if one else kept)
         if len(weight) and (weight == weight[0]).all():
             indptr, indices, _ = _reversed_structure(graph, keep)
             dist = _uniform_distances(indptr, indices, goal, float(weight[0]))
@@ -407,19 +409,10 @@ def _first_best_edges(indptr, score, out):  # type: ignore[no-untyped-def]
 def _breadth_first_hops(indptr, indices, source, hops):  # type: ignore[no-untyped-def]
     """``hops[v]``: the fewest edges from ``source`` to v in a CSR graph (left -1 where
     unreachable; ``hops`` comes filled with -1)."""
-    queue = np.empty(hops.shape[0], dtype=np.int64)
-    hops[source] = 0
-    queue[0] = source
-    head, tail = 0, 1
-    while head < tail:
-        u = queue[head]
-        head += 1
-        for k in range(indptr[u], indptr[u + 1]):
-            v = indices[k]
-            if hops[v] < 0:
-                hops[v] = hops[u] + 1
-                queue[tail] = v
-                tail += 1
+    n = hops.shape[0]
+    # a search until a node that is none (-1): every node reached
+    _hops_until(indptr, indices, source, -1, np.zeros(n, dtype=np.bool_), hops,
+                np.empty(n, dtype=np.int64))
 
 
 def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndarray,
