@@ -694,28 +694,40 @@ def _hops_until(indptr, indices, goal, start, blocked, hops, queue):  # type: ig
     return tail
 
 
+# The searches below keep their frontier in an indexed binary min-heap: ``keys[:size]`` and
+# ``nodes[:size]`` in heap order, ``where[v]`` the position of node v in it (-1 before it is
+# pushed, -2 once popped), so that a node whose key falls moves up instead of being pushed again.
+
+
 @numba.njit(cache=True)
-def _heap_push(keys, nodes, size, key, node):  # type: ignore[no-untyped-def]
-    """Push (key, node) on the binary min-heap ``keys[:size]``; returns the new size."""
-    i = size
+def _heap_set(keys, nodes, where, size, key, node):  # type: ignore[no-untyped-def]
+    """Push ``node`` with ``key``, or lower its key to ``key``; returns the new size."""
+    i = where[node]
+    if i < 0:
+        i = size
+        size += 1
     while i > 0:
         parent = (i - 1) // 2
         if keys[parent] <= key:
             break
         keys[i] = keys[parent]
         nodes[i] = nodes[parent]
+        where[nodes[i]] = i
         i = parent
     keys[i] = key
     nodes[i] = node
-    return size + 1
+    where[node] = i
+    return size
 
 
 @numba.njit(cache=True)
-def _heap_pop(keys, nodes, size):  # type: ignore[no-untyped-def]
-    """Remove the least key of the binary min-heap ``keys[:size]``; returns it, its node and
-    the new size."""
+def _heap_pop(keys, nodes, where, size):  # type: ignore[no-untyped-def]
+    """Remove the node of least key; returns the key, the node and the new size."""
     key, node = keys[0], nodes[0]
+    where[node] = -2
     size -= 1
+    if size == 0:
+        return key, node, size
     last_key, last_node = keys[size], nodes[size]
     i = 0
     while True:
@@ -728,16 +740,17 @@ def _heap_pop(keys, nodes, size):  # type: ignore[no-untyped-def]
             break
         keys[i] = keys[child]
         nodes[i] = nodes[child]
+        where[nodes[i]] = i
         i = child
-    if size > 0:
-        keys[i] = last_key
-        nodes[i] = last_node
+    keys[i] = last_key
+    nodes[i] = last_node
+    where[last_node] = i
     return key, node, size
 
 
 @numba.njit(cache=True)
 def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settled, found,  # type: ignore[no-untyped-def]
-                     keys, nodes):
+                     keys, nodes, where):
     """Dijkstra's search from ``goal`` in the reversed graph (row j: the sources i of the
     out-edges i -> j), on ``weight`` per position of it (inf: an edge not kept), expanding no
     ``blocked`` node, until ``start`` is settled. ``dist`` comes filled with inf; each node
@@ -745,12 +758,12 @@ def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settle
     float. Returns how many nodes were settled (``found[:count]``) and the least key left (a
     lower bound on every other node's distance; inf if none is left)."""
     dist[goal] = 0.0
-    size = _heap_push(keys, nodes, 0, 0.0, goal)
+    size = _heap_set(keys, nodes, where, 0, 0.0, goal)
     count = 0
     while size > 0:
-        d, u, size = _heap_pop(keys, nodes, size)
-        if settled[u]:
-            continue
+        # Invariant: a popped node's distance is final (weights >= 0, and d + w >= d in
+        # floats too), so it is never pushed again.
+        d, u, size = _heap_pop(keys, nodes, where, size)
         settled[u] = True
         found[count] = u
         count += 1
@@ -766,23 +779,21 @@ def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settle
             nd = d + w
             if nd < dist[v]:
                 dist[v] = nd
-                size = _heap_push(keys, nodes, size, nd, v)
+                size = _heap_set(keys, nodes, where, size, nd, v)
     return count, keys[0] if size > 0 else math.inf
 
 
 @numba.njit(cache=True)
 def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act, settled,  # type: ignore[no-untyped-def]
-                  keys, nodes):
+                  keys, nodes, where):
     """:func:`_activation_with_effort`'s label-setting search, compiled, until ``start`` is
     settled (the same floats: :math:`a_i = \\gamma_{ij} a_j - e \\|mv_{ij}\\|` at each
-    relaxation). Returns the highest tentative activation left (an upper bound on every node
-    not settled; 0 if none is left)."""
+    relaxation; the heap's keys are -a). Returns the highest tentative activation left (an
+    upper bound on every node not settled; 0 if none is left)."""
     act[goal] = 1.0
-    size = _heap_push(keys, nodes, 0, -1.0, goal)
+    size = _heap_set(keys, nodes, where, 0, -1.0, goal)
     while size > 0:
-        neg, j, size = _heap_pop(keys, nodes, size)
-        if settled[j]:
-            continue
+        neg, j, size = _heap_pop(keys, nodes, where, size)
         settled[j] = True
         if j == start:
             break
@@ -792,7 +803,7 @@ def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act
             a = factor[e] * -neg - effort * norm[e]
             if a > act[i] and not settled[i]:
                 act[i] = a
-                size = _heap_push(keys, nodes, size, -a, i)
+                size = _heap_set(keys, nodes, where, size, -a, i)
     return -keys[0] if size > 0 else 0.0
 
 
@@ -828,6 +839,11 @@ def _walk_settled(indptr, indices, factor, gamma, blocked, effort, norm, act, se
         h += 1
         i = indices[best_e]
     return h
+
+
+def _heap(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An empty indexed heap of at most ``n`` nodes: keys, nodes, where."""
+    return np.empty(n), np.empty(n, dtype=np.int64), np.full(n, -1, dtype=np.int64)
 
 
 def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints: Constraints,
@@ -886,19 +902,13 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
         weight = weights.reversed if weights is not None else _reversed_weights(graph, factor)
         dist = np.full(n, math.inf)
         order_found = np.empty(n, dtype=np.int64)
-        heap_keys = np.empty(len(factor) + 1)
-        heap_nodes = np.empty(len(factor) + 1, dtype=np.int64)
         count, frontier = _distances_until(rev.indptr, rev.indices, weight, blocked, goal,
-                                           start, dist, settled, order_found, heap_keys,
-                                           heap_nodes)
+                                           start, dist, settled, order_found, *_heap(n))
         found = order_found[:count]
         act[found] = np.exp(-dist[found])
     else:
-        heap_keys = np.empty(len(factor) + 1)
-        heap_nodes = np.empty(len(factor) + 1, dtype=np.int64)
         bound = _effort_until(rev.indptr, rev.indices, rev.order, factor, effort,
-                              graph.motor_norm, goal, start, act, settled, heap_keys,
-                              heap_nodes)
+                              graph.motor_norm, goal, start, act, settled, *_heap(n))
     if effort == 0.0:
         # a_j = exp(-d_j) <= exp(-frontier) for every node not settled (exp is accurate to
         # an ulp or two, well within the margin)
