@@ -660,12 +660,15 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
 # (`_walk_settled`); where it does not hold (only if gamma_ij rounds to 1, or activations
 # underflow), the plan is made from the whole field instead.
 
+# The compiled searches and walk release the GIL (nogil), so that a plan computed in a
+# service's threadpool does not hold up its event loop or the other threads.
+
 #: Relative margin on the frontier activation exp(-d_f) of a search without effort: the exp
 #: of a larger distance is at most exp(-d_f) (1 + a few units in the last place).
 _FRONTIER_MARGIN = 1e-9
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _hops_until(indptr, indices, goal, start, blocked, hops, queue):  # type: ignore[no-untyped-def]
     """Breadth-first search from ``goal`` in a CSR graph, expanding no ``blocked`` node, until
     every node as few hops from the goal as ``start`` is found (all of them, if the start is
@@ -699,7 +702,7 @@ def _hops_until(indptr, indices, goal, start, blocked, hops, queue):  # type: ig
 # pushed, -2 once popped), so that a node whose key falls moves up instead of being pushed again.
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _heap_set(keys, nodes, where, size, key, node):  # type: ignore[no-untyped-def]
     """Push ``node`` with ``key``, or lower its key to ``key``; returns the new size."""
     i = where[node]
@@ -720,7 +723,7 @@ def _heap_set(keys, nodes, where, size, key, node):  # type: ignore[no-untyped-d
     return size
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _heap_pop(keys, nodes, where, size):  # type: ignore[no-untyped-def]
     """Remove the node of least key; returns the key, the node and the new size."""
     key, node = keys[0], nodes[0]
@@ -748,7 +751,7 @@ def _heap_pop(keys, nodes, where, size):  # type: ignore[no-untyped-def]
     return key, node, size
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settled, found,  # type: ignore[no-untyped-def]
                      keys, nodes, where):
     """Dijkstra's search from ``goal`` in the reversed graph (row j: the sources i of the
@@ -783,7 +786,7 @@ def _distances_until(indptr, indices, weight, blocked, goal, start, dist, settle
     return count, keys[0] if size > 0 else math.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act, settled,  # type: ignore[no-untyped-def]
                   keys, nodes, where):
     """:func:`_activation_with_effort`'s label-setting search, compiled, until ``start`` is
@@ -807,7 +810,7 @@ def _effort_until(indptr, indices, order, factor, effort, norm, goal, start, act
     return -keys[0] if size > 0 else 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _walk_settled(indptr, indices, factor, gamma, blocked, effort, norm, act, settled,  # type: ignore[no-untyped-def]
                   bound, start, goal, edges):
     """:func:`plan`'s walk from ``start`` on the settled part of a field: at each node the
