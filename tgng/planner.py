@@ -703,23 +703,27 @@ def _hops_until(indptr, indices, goal, start, blocked, hops, queue):  # type: ig
 
 
 @numba.njit(cache=True, nogil=True)
+def _heap_put(keys, nodes, where, i, key, node):  # type: ignore[no-untyped-def]
+    """Place ``node`` with ``key`` at position ``i`` of the heap."""
+    keys[i] = key
+    nodes[i] = node
+    where[node] = i
+
+
+@numba.njit(cache=True, nogil=True)
 def _heap_set(keys, nodes, where, size, key, node):  # type: ignore[no-untyped-def]
     """Push ``node`` with ``key``, or lower its key to ``key``; returns the new size."""
     i = where[node]
     if i < 0:
         i = size
         size += 1
-    while i > 0:
+    while i > 0:  # up while the parent's key is larger
         parent = (i - 1) // 2
         if keys[parent] <= key:
             break
-        keys[i] = keys[parent]
-        nodes[i] = nodes[parent]
-        where[nodes[i]] = i
+        _heap_put(keys, nodes, where, i, keys[parent], nodes[parent])
         i = parent
-    keys[i] = key
-    nodes[i] = node
-    where[node] = i
+    _heap_put(keys, nodes, where, i, key, node)
     return size
 
 
@@ -733,21 +737,15 @@ def _heap_pop(keys, nodes, where, size):  # type: ignore[no-untyped-def]
         return key, node, size
     last_key, last_node = keys[size], nodes[size]
     i = 0
-    while True:
+    while 2 * i + 1 < size:  # the last node down from the root while a child's key is less
         child = 2 * i + 1
-        if child >= size:
-            break
         if child + 1 < size and keys[child + 1] < keys[child]:
             child += 1
         if keys[child] >= last_key:
             break
-        keys[i] = keys[child]
-        nodes[i] = nodes[child]
-        where[nodes[i]] = i
+        _heap_put(keys, nodes, where, i, keys[child], nodes[child])
         i = child
-    keys[i] = last_key
-    nodes[i] = last_node
-    where[last_node] = i
+    _heap_put(keys, nodes, where, i, last_key, last_node)
     return key, node, size
 
 
