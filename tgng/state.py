@@ -22,7 +22,8 @@ import numpy as np
 
 from tgng.exceptions import InvalidState
 
-__all__ = ["STATE_VERSION", "MAX_COUNT", "MAX_NODES", "MAX_VALUE", "TGNGState", "StateChanges"]
+__all__ = ["STATE_VERSION", "MAX_COUNT", "MAX_NODES", "MAX_VALUE", "ABSENT_PARAMS", "TGNGState",
+           "StateChanges"]
 
 #: Version of the state layout (1: edges without ids; 2: stable edge ids).
 STATE_VERSION = 2
@@ -34,6 +35,12 @@ MAX_NODES = 2**31 - 1
 #: of up to 4096 values this large stay below float64's maximum (4096 * (2e150)**2 < 1.8e308),
 #: so the winner search can never overflow to infinity (and find no winner).
 MAX_VALUE = 1e150
+#: The learner parameters a stored state may lack, with the value it was learned with: each
+#: was added after states were first stored, or its default changed since, and a state that
+#: does not name it was learned without the mechanism (the paper's learner), whatever the
+#: learner's default is today. :meth:`TGNGState.learner_params` fills them in.
+ABSENT_PARAMS: Mapping[str, Any] = {"theta": 0.4, "min_share": 0.0, "confidence": 0.0,
+                                    "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -165,6 +172,11 @@ class TGNGState:
             raise KeyError(f"edge ids not in the state: {ids[~ok][:5].tolist()}")
         return pos
 
+    def learner_params(self) -> dict[str, Any]:
+        """The parameters the state was learned with: ``params``, and for each parameter of
+        :data:`ABSENT_PARAMS` it does not name, the value given there."""
+        return {**ABSENT_PARAMS, **self.params}
+
     # ------------------------------------------------------------ invariants
     def validate(self) -> TGNGState:
         """Check every invariant; return ``self``.
@@ -184,7 +196,7 @@ class TGNGState:
         from tgng.learner import TGNG  # the learner validates its own parameters
 
         try:
-            TGNG(**self.params).validate_params()
+            TGNG(**self.learner_params()).validate_params()
         except (TypeError, ValueError) as exc:
             raise InvalidState(f"params: {exc}") from None
         d, m = self.sensor_dim, self.motor_dim
