@@ -461,7 +461,7 @@ def add_explore_parser(subparsers: Any) -> None:
         "--theta",
         type=theta_value,
         default=None,
-        help="TGNG theta, a number > 0 or 'auto' (default: 0.4 xy, 5 distance)",
+        help="TGNG theta, a number > 0 or 'auto' (default: auto xy, 5 distance)",
     )
     p.add_argument("--map-id", type=integer(1), default=None, help="continue this map instead")
     p.add_argument("--goals", type=integer(0), default=3, help="goals to plan to (default: 3)")

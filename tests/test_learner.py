@@ -25,7 +25,7 @@ def line(n, step=0.5):
 def test_eq1_error_is_a_low_pass_of_the_winner_distance():
     X = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.4], [0.1, 0.0]])
     M = np.zeros_like(X)
-    model = TGNG(theta=10.0, delta=0.25).partial_fit(X, M)  # no insertion
+    model = TGNG(theta=10.0, delta=0.25, adapt=0.0).partial_fit(X, M)  # no insertion, no move
     eps = 0.0
     for d in (0.3, 0.4, 0.1):  # distances to the only node, at the origin
         eps = eps + 0.25 * (d - eps)  # eq. 1
@@ -37,7 +37,7 @@ def test_insertion_when_error_exceeds_theta_resets_error_and_links_nearest():
     # delta = 1: eps equals the current distance, so a node is inserted whenever d > theta.
     X = np.array([[0.0, 0.0], [0.3, 0.0], [0.6, 0.0], [0.65, 0.0]])
     M = np.array([[0, 0], [0.3, 0], [0.3, 0], [0.05, 0]], dtype=float)
-    model = TGNG(theta=0.4, delta=1.0).partial_fit(X, M)
+    model = TGNG(theta=0.4, delta=1.0, adapt=0.0).partial_fit(X, M)
     # 0.3 from node 0: no node; 0.6 from node 0: new node 1 at 0.6; 0.65: 0.05 from node 1.
     assert np.array_equal(model.nodes_, [[0.0, 0.0], [0.6, 0.0]])
     assert model.error_ == pytest.approx(1.0 * (0.05 - 0.0))
@@ -165,7 +165,10 @@ def test_take_changes_lists_what_a_store_must_write():
     a, b = old.edge_rows(untouched), new.edge_rows(untouched)
     for name in TGNGState.EDGE_FIELDS:
         assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
-    assert np.array_equal(changes.nodes, np.arange(old.n_nodes, new.n_nodes))
+    # the new nodes, and those the winner adaptation moved (GNG step 6)
+    moved = np.flatnonzero((old.nodes != new.nodes[:old.n_nodes]).any(axis=1))
+    assert len(moved) > 0
+    assert np.array_equal(changes.nodes, np.union1d(moved, np.arange(old.n_nodes, new.n_nodes)))
     assert 0 < len(changes.edges) < len(new.edge_ids) // 4  # a small part of the map
     assert model.take_changes().edges.size == 0  # asked again: nothing new
 
@@ -243,7 +246,7 @@ def test_sklearn_style_params():
     assert model.set_params(delta=0.2) is model and model.delta == 0.2
     with pytest.raises(ValueError, match="unknown TGNG parameter"):
         model.set_params(alpha=1)
-    assert repr(TGNG()).startswith("TGNG(theta=0.4")
+    assert repr(TGNG()).startswith("TGNG(theta='auto'")
 
 
 def test_transition_ageing_counts_changes_of_winner_not_readings():
@@ -270,8 +273,8 @@ def test_adapt_moves_the_winner_toward_the_input():
     model = TGNG(theta=1.0, delta=1.0, adapt=0.5).partial_fit(X, np.zeros_like(X))
     # GNG step 6: w <- w + adapt (x - w), twice: 0 -> 0.1 -> 0.15
     assert np.allclose(model.nodes_, [[0.15, 0.0]], rtol=0, atol=1e-15)
-    assert TGNG(theta=1.0, delta=1.0).partial_fit(X, np.zeros_like(X)).nodes_.tolist() == [
-        [0.0, 0.0]]
+    still = TGNG(theta=1.0, delta=1.0, adapt=0.0).partial_fit(X, np.zeros_like(X))
+    assert still.nodes_.tolist() == [[0.0, 0.0]]
 
 
 def test_min_share_hides_edges_with_little_experience_from_planning():
@@ -386,3 +389,19 @@ def test_stall_needs_a_motor_and_a_known_change():
     first = np.array([[0.0, 0.0], [0.0, 0.0]])
     model = TGNG(**params, stall=0.5).partial_fit(first, np.array([[0.0, 0.0], [1.0, 0.0]]))
     assert model.n_nodes_ == 1 and model.get_state().n_changes == 0.0
+
+
+def test_a_state_without_a_newer_parameter_keeps_the_value_it_was_learned_with():
+    traj = explore("teleport", 3_000, seed=4)
+    old = TGNG(theta=0.4, confidence=0.0, adapt=0.0).partial_fit(traj.sensors, traj.motors,
+                                                                 traj.resets)
+    # a state stored before confidence and adapt existed (or changed their defaults)
+    params = {k: v for k, v in old.get_params().items() if k not in ("confidence", "adapt")}
+    state = replace(old.get_state(), params=params)
+    restored = TGNG.from_state(state)
+    assert (restored.confidence, restored.adapt) == (0.0, 0.0)  # not today's defaults
+    assert SensorimotorGraph.from_state(state).confidence is None
+    restored.partial_fit(traj.sensors[:500], traj.motors[:500])
+    old.partial_fit(traj.sensors[:500], traj.motors[:500])
+    assert restored.get_state().differences(old.get_state()) == []
+    assert TGNG().confidence == 3.0 and TGNG().adapt == 0.05

@@ -272,7 +272,10 @@ def test_plan_realises_the_start_activation():
         if a[start] > 0:
             p = plan(g, start, 5, field=field)
             assert p.nodes[-1] == 5 and len(set(p.nodes)) == len(p.nodes)
-            assert 0.9 ** p.hops == pytest.approx(p.activation)
+            # the activation is the product of the factors gamma kappa_ij along the path
+            factors = [0.9 * g.confidence[g.out_edges(u)][list(g.indices[g.out_edges(u)]).index(v)]
+                       for u, v in zip(p.nodes, p.nodes[1:], strict=False)]
+            assert math.prod(factors) == pytest.approx(p.activation, rel=1e-12)
 
 
 # ---------------------------------------------------------------- many plans at once

@@ -34,8 +34,11 @@ from tgng.world import LAYOUTS, SENSORS, STEP_LENGTH, Maze
 #: pyproject.toml (``service.cli``), in the order ``tgng --help`` lists them.
 SERVICE_COMMANDS = ("serve", "explore", "keys")
 
-#: The paper's thresholds per sensor kind (sections III-B and III-C).
-DEFAULT_THETA = {"xy": 0.4, "distance": 5.0}
+#: The paper's thresholds per sensor kind (sections III-B and III-C): the reproduction's.
+PAPER_THETA: dict[str, float | str] = {"xy": 0.4, "distance": 5.0}
+#: The threshold per sensor kind when none is given: the learner's default ("auto") for x,y,
+#: the paper's 5 for distance sensors, which "auto" does not suit (docs/robustness.md).
+DEFAULT_THETA: dict[str, float | str] = {"xy": "auto", "distance": 5.0}
 
 
 class CLIError(TGNGError):
@@ -230,7 +233,7 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", choices=SENSORS, default="xy",
                         help="xy: absolute position; distance: eight wall distances (default: xy)")
     parser.add_argument("--theta", type=theta, default=None,
-                        help="insertion threshold theta_eps, or 'auto' (default: 0.4 for xy, "
+                        help="insertion threshold theta_eps, or 'auto' (default: auto for xy, "
                              "5 for distance)")
     parser.add_argument("--delta", type=number(0, 1, high_closed=True),
                         default=defaults["delta"],

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from tgng.cli import (
-    DEFAULT_THETA,
+    PAPER_THETA,
     ArgumentParser,
     _positive_int,
     add_learning_arguments,
@@ -212,7 +212,7 @@ def _options(overrides: dict[str, Any],
     for key, value in overrides.items():
         setattr(args, key.replace("-", "_"), value)
     if args.theta is None:
-        args.theta = DEFAULT_THETA[args.sensor]
+        args.theta = PAPER_THETA[args.sensor]  # the reproduction keeps the paper's thresholds
     options = learning_options(args)
     described = {k: v for k, v in options.items() if k != "constraints"}
     described["penalties"] = dict(args.penalty)
@@ -440,7 +440,7 @@ def _baseline_models(sensor: str, steps: int, tgng_nodes: float) -> list[tuple[s
     from tgng.baselines import GNG, GridMap, SensoryTGNG
     from tgng.learner import TGNG
 
-    theta = DEFAULT_THETA[sensor]
+    theta = float(PAPER_THETA[sensor])
     tgng = TGNG().get_params()
     n = max(2, round(tgng_nodes))
     return [

@@ -73,7 +73,7 @@ class SensorimotorGraph:
     @classmethod
     def from_edges(cls, nodes: ArrayLike, edges: ArrayLike, experience: ArrayLike,
                    motors: ArrayLike, *, min_share: float = 0.0, confidence: float = 0.0,
-                   confidence_share: float = 0.5) -> SensorimotorGraph:
+                   confidence_share: float = 0.7) -> SensorimotorGraph:
         r"""Build from a learner's undirected edge table.
 
         The share of a directed edge ``u -> v`` is :math:`s_{uv} = exp_{uv} / \max_w exp_{uw}`,
@@ -86,7 +86,7 @@ class SensorimotorGraph:
         min_share : float, default 0
             A directed edge ``u -> v`` is kept only if :math:`s_{uv} \ge` ``min_share``
             (the learner's ``min_share``); with 0, every edge with experience > 0.
-        confidence, confidence_share : float, default 0 and 0.5
+        confidence, confidence_share : float, default 0 and 0.7
             :math:`c` and :math:`s_0` of the edge confidence
             :math:`\kappa_{uv} = \min(1, s_{uv} / s_0)^c` (the learner's parameters of
             the same names); with :math:`c = 0` the graph has no ``confidence`` array.
@@ -135,11 +135,10 @@ class SensorimotorGraph:
     def from_state(cls, state: TGNGState) -> SensorimotorGraph:
         """Build from a learner state (:meth:`tgng.learner.TGNG.get_state`), with the
         learner's ``min_share``, ``confidence`` and ``confidence_share``."""
-        p = state.params
+        p = state.learner_params()
         return cls.from_edges(state.nodes, state.edges, state.experience, state.motors,
-                              min_share=float(p.get("min_share", 0.0)),
-                              confidence=float(p.get("confidence", 0.0)),
-                              confidence_share=float(p.get("confidence_share", 0.5)))
+                              min_share=float(p["min_share"]), confidence=float(p["confidence"]),
+                              confidence_share=float(p["confidence_share"]))
 
     @property
     def n_nodes(self) -> int:

@@ -36,12 +36,16 @@ class TGNG:
 
     Parameters
     ----------
-    theta : float or "auto", default 0.4
+    theta : float or "auto", default "auto"
         :math:`\theta_\epsilon`, the insertion threshold on the global error, in
         sensor units. The paper uses .4 for (x, y) and 5 for distance sensors.
         ``"auto"`` sets it online to ``auto_factor`` times the running geometric
         mean of the change of input between consecutive readings (the paper's first
-        open challenge).
+        open challenge): about .41 for (x, y) at the paper's step of .5 block, and a
+        node per step at any other step length or sampling rate (no node is inserted
+        before the input has changed once between consecutive readings). It does not
+        suit distance sensors (docs/robustness.md, section 5): give them a number, such
+        as the paper's 5.
     delta : float, default 0.3
         :math:`\delta`, the leak of the low-pass filter on the error (eq. 1), in
         (0, 1].
@@ -73,21 +77,21 @@ class TGNG:
         the out-edges of u. An edge laid by a single noisy flip of
         the winner is then ignored while the node's true edges have far more
         experience; 0 trusts every experienced edge (the paper).
-    confidence : float, default 0.0
+    confidence : float, default 3.0
         :math:`c`, edge confidence at planning, a softer ``min_share``: with the share
         :math:`s_{uv} = exp_{uv} / \max_w exp_{uw}` of an out-edge among those of u,
         eq. 3 propagates through it with :math:`\gamma \kappa_{uv}` instead of
         :math:`\gamma`, :math:`\kappa_{uv} = \min(1, s_{uv} / s_0)^c`
         (:math:`s_0` = ``confidence_share``). An edge the node's traffic seldom takes
-        costs more hops (at :math:`\gamma = .9`, :math:`c = 3`, :math:`s_0 = .5`: about
-        20 hops more at :math:`s = .25`, 66 at :math:`s = .05`), so a plan goes round a
+        costs more hops (at :math:`\gamma = .9`, :math:`c = 3`, :math:`s_0 = .7`: about
+        29 hops more at :math:`s = .25`, 75 at :math:`s = .05`), so a plan goes round a
         noisy flip across a wall when the map knows a way round, and still takes a rare
         true edge, a doorway or a teleport, where it is the only way. The controller is
         unchanged. 0 trusts every experienced edge alike (the paper).
-    confidence_share : float, default 0.5
+    confidence_share : float, default 0.7
         :math:`s_0`: out-edges with at least this share are fully trusted
         (:math:`\kappa = 1`).
-    adapt : float, default 0.0
+    adapt : float, default 0.05
         The rate of GNG step 6, for the winner only: each step (but an
         insertion) the winner's prototype moves that fraction of the way to the input,
         so with noisy readings it settles at the mean of the readings it wins rather
@@ -186,7 +190,7 @@ class TGNG:
     def __init__(
         self,
         *,
-        theta: float | str = 0.4,
+        theta: float | str = "auto",
         delta: float = 0.3,
         beta_m: float = 0.05,
         association: str = "winner",
@@ -194,9 +198,9 @@ class TGNG:
         auto_factor: float = 0.8,
         ageing: str = "steps",
         min_share: float = 0.0,
-        confidence: float = 0.0,
-        confidence_share: float = 0.5,
-        adapt: float = 0.0,
+        confidence: float = 3.0,
+        confidence_share: float = 0.7,
+        adapt: float = 0.05,
         stall: float = 0.0,
     ) -> None:
         self.theta = theta
@@ -644,7 +648,7 @@ class TGNG:
         if not isinstance(state, TGNGState):
             raise InvalidState(f"expected a TGNGState, got {type(state).__name__}")
         state.validate()
-        model = cls(**state.params)
+        model = cls(**state.learner_params())
         N, d = state.nodes.shape
         E, m = len(state.edge_ids), state.motor_dim
         edges = state.edges

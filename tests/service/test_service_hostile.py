@@ -114,7 +114,8 @@ def test_a_motor_beyond_the_bound_is_refused(client: TestClient, learned: int) -
 
 
 def test_the_bound_itself_is_learned_and_served(client: TestClient) -> None:
-    map_id = new_map(client)
+    # a fixed theta: "auto" inserts no node before it has seen the input change once
+    map_id = new_map(client, theta=0.4)
     far = [MAX_VALUE, -MAX_VALUE]
     obs = [{"sensor": far, "reset": True}, {"sensor": [0.0, 0.0], "motor": [-MAX_VALUE, 0.0]}]
     r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": obs})
@@ -326,7 +327,7 @@ def test_an_ingest_never_stores_a_map_that_could_not_be_imported(
     make_client: Callable[..., TestClient],
 ) -> None:
     client = make_client(max_degree_import=3)
-    map_id = new_map(client, "hub", max_age=None)
+    map_id = new_map(client, "hub", max_age=None, theta=0.4)
     hub, leaves = [0.0, 0.0], [[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0], [0.0, -5.0]]
 
     def visits(k: int) -> list[dict]:

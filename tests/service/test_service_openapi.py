@@ -41,4 +41,4 @@ def test_operation_ids_are_route_names(client: TestClient) -> None:
     schemas = spec["components"]["schemas"]
     assert {"Observation", "ObservationBatch", "TGNGParams", "PlanRequest"} <= set(schemas)
     params = schemas["TGNGParams"]["properties"]
-    assert params["theta"]["default"] == 0.4 and params["theta"]["description"]
+    assert params["theta"]["default"] == "auto" and params["theta"]["description"]
