@@ -38,6 +38,7 @@ from tgng.cli import (
     run_seeds,
 )
 from tgng.evaluation import SeedResult, summarize
+from tgng.learner import TGNG
 from tgng.world.env import _as_maze
 from tgng.world.maze import Maze
 
@@ -215,6 +216,9 @@ def _options(overrides: dict[str, Any],
         args.theta = PAPER_THETA[args.sensor]  # the reproduction keeps the paper's thresholds
     options = learning_options(args)
     described = {k: v for k, v in options.items() if k != "constraints"}
+    # every learner parameter, the defaults included: the record says what learned, and a
+    # --resume cache keyed on it is not reused after a default changes
+    described["learner"] = TGNG(**options["learner"]).get_params()
     described["penalties"] = dict(args.penalty)
     maze = cache.maze(options["maze"])
     options["maze"] = maze
@@ -438,7 +442,6 @@ def _baseline_models(sensor: str, steps: int, tgng_nodes: float) -> list[tuple[s
     λ = 100, lowered where needed so that it reaches that size by half the stream.
     """
     from tgng.baselines import GNG, GridMap, SensoryTGNG
-    from tgng.learner import TGNG
 
     theta = float(PAPER_THETA[sensor])
     tgng = TGNG().get_params()
