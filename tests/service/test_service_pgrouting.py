@@ -40,9 +40,10 @@ _EXTENSION_LOCK = 0x7467_6E67
 
 @cache
 def _maze() -> tuple[TGNGState, str]:
-    """A map of the teleporter maze (30,000 steps, seed 0): its state and JSON snapshot."""
+    """A map of the teleporter maze (30,000 steps, seed 0) without edge confidence, whose plans
+    the view's uniform hop costs give: its state and JSON snapshot."""
     traj = explore("teleport", 30_000, seed=0)
-    model = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets)
+    model = TGNG(confidence=0.0).partial_fit(traj.sensors, traj.motors, traj.resets)
     state = model.get_state()
     return state, json.dumps(to_node_link("teleport", state))
 
