@@ -345,7 +345,8 @@ class TGNGState:
         if not isinstance(params, dict):
             raise InvalidState("params must be an object")
         prev = obj.get("previous_input")
-        state = cls(
+        # Every array was made here (see _Getter.array), so the state takes them uncopied.
+        state = cls.adopt(
             params=params,
             sensor_dim=d,
             motor_dim=m,
@@ -463,9 +464,10 @@ def _flatten(value: Any, depth: int) -> tuple[list[Any], list[int]] | None:
     level = [value]
     dims = []
     for _ in range(depth):
-        if not all(type(x) is list for x in level):
+        # C-level passes (no Python code per item): the leaves' parents are millions of lists.
+        if not set(map(type, level)) <= {list}:
             return None
-        lengths = {len(x) for x in level}
+        lengths = set(map(len, level))
         if len(lengths) > 1:
             return None
         dims.append(lengths.pop() if lengths else 0)
