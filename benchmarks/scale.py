@@ -7,8 +7,9 @@ The map is learned with the library from an exploration of the teleporter maze s
 and the map look as at the defaults, with 1/scale² as many nodes): 0.08 and 2,800,000 steps give
 about 100,000 nodes and 350,000 edges; ``--quick`` (0.25, 600,000 steps) about 10,500 nodes
 and finishes in under a minute. Its JSON snapshot is cached in ``--cache-dir`` (default
-``$TMPDIR/tgng-scale``), keyed by the map's recipe and the learner's source, so later runs skip
-the learning.
+``$TMPDIR/tgng-scale``), keyed by the map's recipe (the maze, the scale, the steps, the
+snapshot format and every learner parameter, defaults included), so later runs skip the
+learning; after a change to the learner's code itself, delete the cache or pass ``--rebuild``.
 
 The server is one uvicorn worker (``--workers 1``: the figures are one worker's) on a fresh
 SQLite file, or on ``--database-url``. Prints ``name: value`` lines:
@@ -86,14 +87,17 @@ def walk(scale: float, steps: int, seed: int):
 
 def snapshot(scale: float, steps: int, cache_dir: Path, rebuild: bool = False) -> bytes:
     """The JSON snapshot of the map, from the cache (unless ``rebuild``) or learned now."""
-    key = hashlib.sha256(f"{MAZE} {scale!r} {steps} {FORMAT_VERSION}".encode()).hexdigest()
+    learner = TGNG(theta=0.4 * scale)
+    # every learner parameter is in the recipe: a changed default must not reuse an old map
+    params = json.dumps(learner.get_params(), sort_keys=True)
+    key = hashlib.sha256(f"{MAZE} {scale!r} {steps} {FORMAT_VERSION} {params}".encode()).hexdigest()
     path = cache_dir / f"scale-{scale:g}-{steps}-{key[:12]}.json"
     if path.exists() and not rebuild:
         say("map_cached", path)
         return path.read_bytes()
     t0 = time.perf_counter()
     tr = walk(scale, steps, seed=0)
-    model = TGNG(theta=0.4 * scale).partial_fit(tr.sensors, tr.motors, resets=tr.resets)
+    model = learner.partial_fit(tr.sensors, tr.motors, resets=tr.resets)
     body = json.dumps(to_node_link("scale", model.get_state()), separators=(",", ":"),
                       allow_nan=False).encode()
     cache_dir.mkdir(parents=True, exist_ok=True)
