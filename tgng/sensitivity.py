@@ -1,7 +1,8 @@
 """Sensitivity of the map to its parameters, with 95% confidence intervals and paired tests.
 
-Each sweep changes one parameter from the defaults (:class:`tgng.learner.TGNG`, and the
-planner's γ) and learns the teleporter maze with the same seeds, so the values of a sweep
+Each sweep changes one parameter from the defaults (:class:`tgng.learner.TGNG`, the
+planner's γ, and θ as ``tgng evaluate`` sets it: ``"auto"`` for x,y, 5 for distance sensors)
+and learns the teleporter maze with the same seeds, so the values of a sweep
 are compared seed by seed (the same seed explores from the same start with the same
 random generator). For each value the report gives the mean
 success out of 72, its 95% confidence interval over seeds (t distribution), and the paired
@@ -37,6 +38,9 @@ SWEEPS: dict[str, tuple[Any, ...]] = {
     "max_age": (25, 50, 100, 200, None),
     "gamma": (0.5, 0.7, 0.8, 0.9, 0.95),
     "step_length": (0.2, 0.3, 0.5, 0.7),
+    "confidence": (0.0, 1.0, 3.0, 6.0),
+    "confidence_share": (0.3, 0.5, 0.7, 1.0),
+    "adapt": (0.0, 0.02, 0.05, 0.1),
 }
 #: Defaults of the swept values that are not TGNG parameters.
 _DEFAULTS = {"gamma": GAMMA, "step_length": STEP_LENGTH}
@@ -49,7 +53,6 @@ COMPARISONS: tuple[tuple[str, str, str, int], ...] = (
     ("distance vs x,y sensors (Fig. 6), maze", "maze", "sensor", 1_000_000),
     ("distance vs x,y sensors (Fig. 6), teleport", "teleport", "sensor", 1_000_000),
 )
-_THETA = {"xy": 0.4, "distance": 5.0}
 
 
 def _default(name: str) -> Any:
@@ -83,8 +86,10 @@ def _score(layout: str, seed: int, *, learner: dict[str, Any], gamma: float = GA
     """Success of one seed's map, per control mode (``steps``, or ``blocks`` travelled)."""
     n = round(blocks / step_length) if steps is None else steps
     traj = explore(layout, n, sensor=sensor, step_length=step_length, seed=seed)
-    model = TGNG(**{"theta": _THETA[sensor], **learner}).fit(traj.sensors, traj.motors,
-                                                             traj.resets)
+    from tgng.cli import DEFAULT_THETA  # the threshold per sensor when none is given
+
+    model = TGNG(**{"theta": DEFAULT_THETA[sensor], **learner}).fit(traj.sensors, traj.motors,
+                                                                    traj.resets)
     graph = model.graph()
     return [score_map(graph, layout, sensor=sensor, mode=mode, gamma=gamma,
                       max_steps=step_limit(step_length), max_step=step_length,
