@@ -156,9 +156,6 @@ async def import_map(
         name, state = export.from_node_link(
             data, max_nodes=settings.max_nodes_import, max_degree=settings.max_degree_import
         )
-        # Freed here, not at the return: the write lock is not held while its millions of
-        # objects are, and they are gone before the rows' Python values exist.
-        del data
         try:  # the parameters as the API takes them (strict types, no unknown names)
             TGNGParams.model_validate(state.params)
         except ValueError as exc:
