@@ -21,8 +21,8 @@ __all__ = ["TGNG", "ASSOCIATIONS", "AGEING"]
 ASSOCIATIONS = ("winner", "trajectory")
 #: What an edge's age counts: steps its node wins, or changes of winner.
 AGEING = ("steps", "transitions")
-#: The largest ``confidence`` exponent: beyond it kappa of any edge short of the node's best
-#: is within rounding of 0, and the option is ``min_share`` in all but name.
+#: The largest ``confidence`` exponent: a larger one only makes edge confidence a sharper
+#: ``min_share`` at ``confidence_share`` (kappa near 0 below it, 1 above it).
 MAX_CONFIDENCE = 100.0
 
 
