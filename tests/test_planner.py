@@ -8,6 +8,7 @@ import pytest
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import (
+    MIN_ACTIVATION,
     Constraints,
     NodeNotFound,
     NoPath,
@@ -155,6 +156,47 @@ def test_confidence_goes_round_a_doubted_edge_and_still_takes_a_lone_one():
     lone = plan(_shortcut_graph(3.0, dead_end=True), 0, 1)
     assert lone.nodes == [0, 1]
     assert lone.cost == pytest.approx(-math.log(0.9 * 0.2**3), rel=1e-12)
+
+
+def test_a_goal_whose_activation_would_be_subnormal_has_no_path():
+    # 0 -> 1 -> 2 where 1 -> 2 has a share of 1e-5 beside 1 -> 0: with c = 100 its confidence
+    # is the least positive float, so a_1 = .9 * 5e-324 rounds to 5e-324 and a_0 to the same:
+    # a plan could not climb. Such activations count as 0 (MIN_ACTIVATION): no path, not a
+    # walk that never ends.
+    nodes = np.column_stack([np.arange(3, dtype=float), np.zeros(3)])
+    g = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2]], [[1.0, 1.0], [1e-5, 0.0]],
+                                     np.ones((2, 2, 2)), confidence=100.0)
+    assert g.confidence.min() == np.finfo(np.float64).smallest_subnormal
+    field = goal_field(g, 2)
+    assert field.activation.tolist() == [0.0, 0.0, 1.0]
+    for f in (None, field):
+        with pytest.raises(NoPath):
+            plan(g, 0, 2, field=f)
+    assert reachable_within(g, 0, max_cost=math.inf).nodes.tolist() == [0, 1]
+    # with effort, the same
+    assert goal_activation(g, 2, Constraints(effort=1e-9)).tolist()[:2] == [0.0, 0.0]
+    assert MIN_ACTIVATION == np.finfo(np.float64).tiny
+
+
+def test_from_edges_refuses_a_confidence_out_of_range():
+    nodes = np.zeros((2, 2))
+    for kwargs in ({"confidence": -1.0}, {"confidence": math.nan},
+                   {"confidence": 1.0, "confidence_share": 0.0},
+                   {"confidence": 1.0, "confidence_share": 1.5}):
+        with pytest.raises(ValueError, match="confidence"):
+            SensorimotorGraph.from_edges(nodes, [[0, 1]], [[1.0, 1.0]], np.ones((1, 2, 2)),
+                                         **kwargs)
+
+
+def test_min_share_and_confidence_together():
+    # node 0: out-edges of experience 10, 4 and 1 (shares 1, .4, .1); min_share .2 hides the
+    # last, confidence c = 1, s_0 = .5 then gives the kept ones kappa 1 and .8
+    nodes = np.zeros((4, 2))
+    g = SensorimotorGraph.from_edges(nodes, [[0, 1], [0, 2], [0, 3]],
+                                     [[10.0, 0.0], [4.0, 0.0], [1.0, 0.0]], np.ones((3, 2, 2)),
+                                     min_share=0.2, confidence=1.0, confidence_share=0.5)
+    assert g.indices.tolist() == [1, 2]
+    assert g.confidence.tolist() == pytest.approx([1.0, 0.8], rel=1e-15)
 
 
 def test_unreachable_goal_says_whether_map_or_constraints_cut_it():

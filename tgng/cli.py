@@ -596,7 +596,7 @@ def add_render_parser(sub: Any) -> None:
     new.add_argument("--seed", type=integer(0), default=0, help="exploration seed (default: 0)")
     new.add_argument("--sensor", choices=SENSORS, default="xy", help="default: xy")
     new.add_argument("--theta", type=theta, default=None,
-                     help="insertion threshold (default: 0.4 for xy, 5 for distance)")
+                     help="insertion threshold (default: auto for xy, 5 for distance)")
     new.add_argument("--save-map", metavar="FILE", default=None,
                      help="also write the map as JSON (TGNGState.to_json())")
     q = p.add_argument_group("what to draw")

@@ -94,8 +94,12 @@ class SensorimotorGraph:
         Raises
         ------
         ValueError
-            If a pair of nodes has more than one row.
+            If a pair of nodes has more than one row, or ``confidence`` is not a number
+            >= 0 or ``confidence_share`` not in (0, 1].
         """
+        if not confidence >= 0 or not 0 < confidence_share <= 1:  # NaN fails both
+            raise ValueError(f"confidence must be >= 0 and confidence_share in (0, 1], got "
+                             f"{confidence!r} and {confidence_share!r}")
         nodes = np.array(nodes, dtype=np.float64)
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         experience = np.asarray(experience, dtype=np.float64).reshape(-1, 2)

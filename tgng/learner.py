@@ -41,8 +41,8 @@ class TGNG:
         sensor units. The paper uses .4 for (x, y) and 5 for distance sensors.
         ``"auto"`` sets it online to ``auto_factor`` times the running geometric
         mean of the change of input between consecutive readings (the paper's first
-        open challenge): about .41 for (x, y) at the paper's step of .5 block, and a
-        node per step at any other step length or sampling rate (no node is inserted
+        open challenge): about .41 for (x, y) at the paper's step of .5 block, and
+        nodes about a step apart at any other step length or sampling rate (no node is inserted
         before the input has changed once between consecutive readings). It does not
         suit distance sensors (docs/robustness.md, section 5): give them a number, such
         as the paper's 5.

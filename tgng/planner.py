@@ -41,6 +41,7 @@ from tgng.graph import SensorimotorGraph
 
 __all__ = [
     "GAMMA",
+    "MIN_ACTIVATION",
     "Constraints",
     "NoPath",
     "NodeNotFound",
@@ -64,6 +65,12 @@ __all__ = [
 
 #: Default :math:`\gamma`, the activity kept per traversed edge.
 GAMMA = 0.9
+#: The smallest activation a plan follows (the smallest normal float64, exp(-708.4)): below it a
+#: product gamma_ij a_j can round to a_j itself (subnormal floats keep few digits), which would
+#: break the strict increase of activation along a plan, so lower activations count as 0 (no
+#: path). Only a goal more than 708 nats away gets there: at gamma = .9 about 6,700 hops, or a
+#: few edges whose confidence is nearly 0.
+MIN_ACTIVATION = float(np.finfo(np.float64).tiny)
 
 _AXIS_NAMES = {"x": 0, "y": 1}
 _DIRECTION = re.compile(r"^([+-])(x|y|\d+)$")
@@ -254,6 +261,7 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
         else:
             dist = dijkstra(_reversed_csr(graph, keep, weight), directed=True, indices=[goal])[0]
         activation: np.ndarray = np.exp(-dist)
+        activation[activation < MIN_ACTIVATION] = 0.0
         return activation
     return _activation_with_effort(graph, goal, factor, cost)
 
@@ -454,7 +462,7 @@ def _activation_with_effort(graph: SensorimotorGraph, goal: int, factor: np.ndar
             # eq. 3 with effort: a_i = max_j (gamma_ij a_j - e ||mv_ij||); kept only if it
             # beats act[i] >= 0, which clips activity at 0
             a = factor[order[k]] * -neg - cost[order[k]]
-            if a > act[i] and not done[i]:
+            if a > act[i] and a >= MIN_ACTIVATION and not done[i]:
                 act[i] = a
                 heapq.heappush(heap, (-a, next(tie), i))
     return act
@@ -915,7 +923,7 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
         # an ulp or two, well within the margin)
         bound = float(np.exp(-np.full(1, frontier))[0]) * (1.0 + _FRONTIER_MARGIN)
     a_start = float(act[start])
-    if not a_start > 0:
+    if not a_start >= MIN_ACTIVATION:  # as the whole field, where it is 0
         raise no_path(graph, start, goal, constraints)
     edges = np.empty(n, dtype=np.int64)
     h = _walk_settled(graph.indptr, graph.indices, factor, float(gamma), blocked, effort,
@@ -1292,6 +1300,7 @@ def reachable_within(graph: SensorimotorGraph, start: int,
             # the walk from the start reads only nodes nearer to v than the start is
             reach = lower_cost[v] * (1 + SLACK) + 1e-12
             a = np.exp(-dijkstra(rev, directed=True, indices=[v], limit=reach)[0])
+            a[a < MIN_ACTIVATION] = 0.0  # as goal_field
         else:
             assert effort is not None
             a = _activation_with_effort(graph, v, factor, effort)
@@ -1303,7 +1312,7 @@ def reachable_within(graph: SensorimotorGraph, start: int,
         if h < 0:  # pragma: no cover - guarded by plan's invariant
             raise RuntimeError("a walk did not reach its goal; the field is not a fixed point")
         cost[k], length[k], hops[k] = -math.log(float(a[start])), walked, h
-    within = (cost if max_cost is not None else length) <= bound
+    within = np.isfinite(cost) & ((cost if max_cost is not None else length) <= bound)
     order = np.lexsort((candidates[within], cost[within]))
     return Reachable(start=start, nodes=candidates[within][order], cost=cost[within][order],
                      length=length[within][order], hops=hops[within][order])
