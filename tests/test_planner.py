@@ -175,7 +175,7 @@ def test_a_goal_whose_activation_would_be_subnormal_has_no_path():
     assert reachable_within(g, 0, max_cost=math.inf).nodes.tolist() == [0, 1]
     # with effort, the same
     assert goal_activation(g, 2, Constraints(effort=1e-9)).tolist()[:2] == [0.0, 0.0]
-    assert MIN_ACTIVATION == np.finfo(np.float64).tiny
+    assert np.finfo(np.float64).tiny == MIN_ACTIVATION
 
 
 def test_from_edges_refuses_a_confidence_out_of_range():
