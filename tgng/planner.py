@@ -72,6 +72,13 @@ GAMMA = 0.9
 #: few edges whose confidence is nearly 0.
 MIN_ACTIVATION = float(np.finfo(np.float64).tiny)
 
+
+def _activation(dist: np.ndarray) -> np.ndarray:
+    """Activation exp(-d) of distances ``d`` (costs to the goal), 0 below MIN_ACTIVATION."""
+    a: np.ndarray = np.exp(-dist)
+    a[a < MIN_ACTIVATION] = 0.0
+    return a
+
 _AXIS_NAMES = {"x": 0, "y": 1}
 _DIRECTION = re.compile(r"^([+-])(x|y|\d+)$")
 
@@ -260,9 +267,7 @@ def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints |
             dist = _uniform_distances(indptr, indices, goal, float(weight[0]))
         else:
             dist = dijkstra(_reversed_csr(graph, keep, weight), directed=True, indices=[goal])[0]
-        activation: np.ndarray = np.exp(-dist)
-        activation[activation < MIN_ACTIVATION] = 0.0
-        return activation
+        return _activation(dist)
     return _activation_with_effort(graph, goal, factor, cost)
 
 
@@ -1299,8 +1304,7 @@ def reachable_within(graph: SensorimotorGraph, start: int,
         if rev is not None:
             # the walk from the start reads only nodes nearer to v than the start is
             reach = lower_cost[v] * (1 + SLACK) + 1e-12
-            a = np.exp(-dijkstra(rev, directed=True, indices=[v], limit=reach)[0])
-            a[a < MIN_ACTIVATION] = 0.0  # as goal_field
+            a = _activation(dijkstra(rev, directed=True, indices=[v], limit=reach)[0])
         else:
             assert effort is not None
             a = _activation_with_effort(graph, v, factor, effort)
