@@ -7,8 +7,9 @@ large map never builds its whole text, nor a Python object per node and edge, at
 
 import json
 import re
+from array import array
 from collections.abc import Iterator
-from itertools import chain
+from itertools import chain, repeat
 from operator import itemgetter
 from typing import Any
 from xml.sax.saxutils import escape
@@ -93,10 +94,14 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
         raise InvalidSnapshot("nodes must be a list")
     if len(nodes) > max_nodes:
         raise TooManyNodes(max_nodes)
-    if any(not isinstance(n, dict) or n.get("id") != i for i, n in enumerate(nodes)):
+    # By C-level passes (no Python code per node): every node a dict (or a subclass, as
+    # isinstance allows), its "id" equal to its position by ==.
+    if not all(map(isinstance, nodes, repeat(dict))) or list(
+        map(dict.get, nodes, repeat("id"))
+    ) != list(range(len(nodes))):
         raise InvalidSnapshot("nodes must be objects with ids 0, 1, ... in order")
-    outside = {"nodes": [n.get("prototype") for n in nodes], "params": g.get("params"),
-               "sensor_dim": d, "motor_dim": m}
+    prototypes = list(map(dict.get, nodes, repeat("prototype")))
+    outside = {"nodes": prototypes, "params": g.get("params"), "sensor_dim": d, "motor_dim": m}
     try:
         state = TGNGState.from_json(learner | outside)
     except InvalidState as exc:
@@ -117,30 +122,76 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
 _EDGE_ITEM_KEYS = ("source", "target", "motor", "experience")
 
 
+def _out_edges(state: TGNGState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Source, target, experience and motor of each traversable directed edge of ``state``, in
+    the order :meth:`SensorimotorGraph.from_state` lists them (by source, then target): the
+    columns of :func:`to_node_link`'s edge list, without the rest of the graph (its CSR index,
+    its confidence factors) and sorted by one int64 key per edge instead of ``np.lexsort``,
+    a fifth of the time (pairs are unique, so both orders are the same)."""
+    p = state.learner_params()
+    e, n = len(state.edges), state.n_nodes
+    src = state.edges.T.ravel()  # u -> v for every edge, then v -> u
+    dst = state.edges[:, ::-1].T.ravel()
+    exp = state.experience.T.ravel()
+    keep = exp > 0
+    min_share = float(p["min_share"])
+    if min_share > 0 and keep.any():  # as SensorimotorGraph.from_edges keeps an edge
+        best = np.zeros(n)
+        np.maximum.at(best, src, exp)
+        keep &= exp >= min_share * best[src]
+    pos = np.flatnonzero(keep)
+    pos = pos[np.argsort(src[pos] * np.int64(n) + dst[pos])]
+    # Directed edge p is row p of the edge table's forward halves, or p - e of its backward.
+    halves = state.motors.reshape(2 * e, state.motor_dim)  # rows: edge 0 forward, backward, ...
+    motor = halves[np.where(pos < e, 2 * pos, 2 * (pos - e) + 1)]
+    return src[pos], dst[pos], exp[pos], motor
+
+
+#: Largest magnitude below which every integer converts to a float64 exactly.
+_EXACT_INTEGERS = 2.0**53
+
+
+def _column_equal(given: list[Any], expected: np.ndarray) -> bool:
+    """Whether ``given == expected.tolist()`` (``expected`` 1-D, finite, of one length with
+    ``given``), without a Python object per expected value in the usual case. The values are
+    read by the stdlib's ``array`` (C-level, strict: integers and bools only for int64, also
+    floats for float64; anything else is a TypeError, where numpy would parse a string or
+    truncate a float), then compared in numpy, which is ``==``'s answer exactly as long as
+    every integer converted to a float exactly. Anything else (a float or a string where an
+    integer belongs, a magnitude from 2**53 up) is compared as Python lists."""
+    code = "q" if expected.dtype.kind == "i" else "d"
+    try:
+        values = np.frombuffer(array(code, given), dtype=expected.dtype)
+    except (TypeError, OverflowError):
+        return bool(given == expected.tolist())
+    if code == "d" and len(values) and not np.abs(values).max() < _EXACT_INTEGERS:
+        return bool(given == expected.tolist())
+    return bool(np.array_equal(values, expected))
+
+
 def _edges_agree(given: Any, state: TGNGState) -> bool:
     """Whether a snapshot's edge list equals (by ``==``) the one :func:`to_node_link` makes of
     ``state``, compared column by column rather than by building the networkx graph or a tuple
     per edge (a large map's edge list is millions of values)."""
-    sg = SensorimotorGraph.from_state(state)
-    if not isinstance(given, list) or len(given) != len(sg.indices):
+    source, target, experience, motors = _out_edges(state)
+    if not isinstance(given, list) or len(given) != len(source):
         return False
     # Only objects have these keys; with all four, a length of 4 means no other key.
     if not set(map(type, given)) <= {dict} or not set(map(len, given)) <= {len(_EDGE_ITEM_KEYS)}:
         return False
     try:
-        source, target, motor, experience = (
-            list(map(itemgetter(key), given)) for key in _EDGE_ITEM_KEYS
-        )
+        columns = [list(map(itemgetter(key), given)) for key in _EDGE_ITEM_KEYS]
     except KeyError:
         return False
+    given_source, given_target, motor, given_experience = columns
     # A motor equals its expected list only if it is a list of as many values, each equal.
-    if not set(map(type, motor)) <= {list} or not set(map(len, motor)) <= {sg.motor.shape[1]}:
+    if not set(map(type, motor)) <= {list} or not set(map(len, motor)) <= {motors.shape[1]}:
         return False
     return (
-        source == sg.sources.tolist()
-        and target == sg.indices.tolist()
-        and experience == sg.experience.tolist()
-        and list(chain.from_iterable(motor)) == sg.motor.ravel().tolist()
+        _column_equal(given_source, source)
+        and _column_equal(given_target, target)
+        and _column_equal(given_experience, experience)
+        and _column_equal(list(chain.from_iterable(motor)), motors.ravel())
     )
 
 

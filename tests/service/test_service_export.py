@@ -2,6 +2,7 @@
 body with the garbage collector paused, and the floats of a GraphML export."""
 
 import copy
+import dataclasses
 import gc
 from collections.abc import Callable
 from typing import Any
@@ -11,7 +12,15 @@ import orjson
 import pytest
 
 from service.domain.ingest import PAUSE_COLLECTOR_BYTES, loads_strict
-from service.storage.export import _edges_agree, _reprs, to_node_link
+from service.exceptions import InvalidSnapshot
+from service.storage.export import (
+    _edges_agree,
+    _out_edges,
+    _reprs,
+    from_node_link,
+    to_node_link,
+)
+from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.state import TGNGState
 from tgng.world import explore
@@ -82,6 +91,133 @@ def test_edges_that_are_not_a_list_disagree(
     state, expected = snapshot
     assert not _edges_agree({"0": expected[0]}, state)
     assert not _edges_agree(None, state)
+
+
+def _learned(steps: int, **params: Any) -> TGNGState:
+    tr = explore("empty", steps, seed=1)
+    return TGNG(**params).partial_fit(tr.sensors, tr.motors, resets=tr.resets).get_state()
+
+
+@pytest.mark.parametrize(
+    "params",
+    [{"theta": 0.4}, {"theta": 0.4, "min_share": 0.9}, {"theta": 0.4, "confidence": 0.0}],
+    ids=["defaults", "min_share", "no confidence"],
+)
+def test_out_edges_are_the_graphs_columns_bit_for_bit(params: dict[str, Any]) -> None:
+    """The columns the edge list is compared with are SensorimotorGraph.from_state's (the
+    export's), in its order, on learned maps with one-way edges, with and without min_share."""
+    learned = _learned(600, **params)
+    for state in (learned, TGNGState.empty(2, 2, params)):
+        graph = SensorimotorGraph.from_state(state)
+        got = _out_edges(state)
+        want = (graph.sources, graph.indices, graph.experience, graph.motor)
+        for a, b in zip(got, want, strict=True):
+            assert (a.dtype, a.shape, a.tobytes()) == (b.dtype, b.shape, b.tobytes())
+    directed = 2 * len(learned.edges)
+    one_way = np.count_nonzero(learned.experience == 0)
+    assert one_way > 0  # some edges were traversed one way only
+    kept = len(_out_edges(learned)[0])
+    assert kept < directed - one_way if "min_share" in params else kept == directed - one_way
+
+
+def _nudged(value: Any) -> Any:
+    """The nearest different value of the same type."""
+    return value + 1 if type(value) is int else float(np.nextafter(value, np.inf))
+
+
+# Where a value is changed: the first edge, one in the middle, the last.
+POSITIONS = (0, 0.5, -1)
+COLUMNS = ("source", "target", "experience", "motor 0", "motor 1")
+
+
+def _edit(edges: list[dict[str, Any]], column: str, at: float, change: Callable[[Any], Any]
+          ) -> None:
+    i = int(at * len(edges)) if at != -1 else -1
+    if column.startswith("motor"):
+        k = int(column[-1])
+        edges[i]["motor"][k] = change(edges[i]["motor"][k])
+    else:
+        edges[i][column] = change(edges[i][column])
+
+
+@pytest.mark.parametrize("at", POSITIONS)
+@pytest.mark.parametrize("column", COLUMNS)
+def test_one_value_changed_in_any_column_disagrees(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]], column: str, at: float
+) -> None:
+    state, expected = snapshot
+    given = copy.deepcopy(expected)
+    _edit(given, column, at, _nudged)
+    assert not _edges_agree(given, state)
+    assert not _by_tuples(given, expected)
+    given = copy.deepcopy(expected)
+    _edit(given, column, at, lambda v: str(v))  # a string of the same value
+    assert not _edges_agree(given, state)
+    _edit(given, column, at, lambda v: None)
+    assert not _edges_agree(given, state)
+
+
+@pytest.mark.parametrize("at", POSITIONS)
+@pytest.mark.parametrize("column", COLUMNS)
+def test_a_value_of_another_type_but_equal_agrees(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]], column: str, at: float
+) -> None:
+    """1.0 == 1 and True == 1: an integer node as a float, an integral float as an integer
+    (the parser's choice, not the snapshot's meaning), as the rule of tuples says."""
+    state, expected = snapshot
+    given = copy.deepcopy(expected)
+    _edit(given, column, at, lambda v: float(v) if type(v) is int else v)
+    _edit(given, column, at, lambda v: int(v) if type(v) is float and v.is_integer() else v)
+    assert _edges_agree(given, state)
+    assert _by_tuples(given, expected)
+    given = copy.deepcopy(expected)
+    _edit(given, column, at, lambda v: True)
+    assert _edges_agree(given, state) is _by_tuples(given, expected)
+
+
+def test_integers_beyond_two_to_the_53_compare_exactly(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]],
+) -> None:
+    """An integer where a float belongs equals it only exactly (2**53 + 1 != 2.0**53, though
+    it converts to that float): the comparison falls back to Python's ``==`` there."""
+    state, _ = snapshot
+    experience = state.experience.copy()
+    experience[experience > 0] = 2.0**53
+    big = dataclasses.replace(state, experience=experience).validate()
+    expected = to_node_link("m", big)["edges"]
+    assert _edges_agree(copy.deepcopy(expected), big)
+    for value, agrees in ((2**53, True), (2**53 + 1, False), (2**53 - 1, False),
+                          (2**64, False), (10**400, False)):
+        given = copy.deepcopy(expected)
+        given[len(given) // 2]["experience"] = value
+        assert _edges_agree(given, big) is agrees, value
+        assert _by_tuples(given, expected) is agrees
+    given = copy.deepcopy(expected)
+    given[0]["source"] = 2**64  # beyond int64: refused, not an overflow
+    assert not _edges_agree(given, big)
+
+
+def test_nodes_must_be_objects_with_ids_in_order(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]],
+) -> None:
+    state, _ = snapshot
+    data = to_node_link("m", state)
+    name, got = from_node_link(copy.deepcopy(data), max_nodes=10**6, max_degree=10**6)
+    assert got.same_as(state)
+    renumbered = copy.deepcopy(data)
+    renumbered["nodes"][1]["id"] = 1.0  # 1.0 == 1
+    assert from_node_link(renumbered, max_nodes=10**6, max_degree=10**6)[1].same_as(state)
+    for edit in (
+        lambda nodes: nodes[1].__setitem__("id", 2),
+        lambda nodes: nodes[-1].__setitem__("id", "0"),
+        lambda nodes: nodes[0].pop("id"),
+        lambda nodes: nodes.__setitem__(2, [2, [0.0, 0.0]]),
+        lambda nodes: nodes.insert(0, nodes.pop(1)),
+    ):
+        bad = copy.deepcopy(data)
+        edit(bad["nodes"])
+        with pytest.raises(InvalidSnapshot, match="ids 0, 1"):
+            from_node_link(bad, max_nodes=10**6, max_degree=10**6)
 
 
 def test_a_large_body_is_parsed_with_the_collector_paused_and_resumed() -> None:
