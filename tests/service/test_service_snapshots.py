@@ -1,7 +1,9 @@
 """Snapshots: exact JSON round trip through import, GraphML and GeoJSON exports."""
 
+import gc
 import io
 import json
+import weakref
 
 import networkx as nx
 import pytest
@@ -59,6 +61,43 @@ def test_round_trip_and_continued_learning(client: TestClient, learned: tuple[in
     after = client.get(f"/v1/maps/{map_id}/snapshot").content
     assert client.get(f"/v1/maps/{copy['id']}/snapshot").content == after
     assert json.loads(after) == library_snapshot("snap", stream, 100, theta=0.3)
+
+
+def test_import_keeps_the_collector_paused_until_the_parsed_snapshot_is_freed(
+    client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The parsed document is freed before the collector resumes (whose first collection would
+    otherwise walk all of it), on success and on a refused snapshot alike."""
+    from service.api.routes import snapshots
+    from service.domain.ingest import load_json
+
+    class Document(dict):  # a dict that can be watched for its end
+        pass
+
+    seen: list[tuple[str, bool]] = []
+
+    def watched(body: bytes, what: str) -> Document:
+        doc = Document(load_json(body, what))
+        seen.append(("parsed", gc.isenabled()))
+        weakref.finalize(doc, lambda: seen.append(("freed", gc.isenabled())))
+        return doc
+
+    monkeypatch.setattr(snapshots, "load_json", watched)
+    map_id, _ = learned
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    assert gc.isenabled()
+    r = client.post("/v1/maps/import", content=snap, headers=JSON)
+    assert r.status_code == 201, r.text
+    assert seen == [("parsed", False), ("freed", False)]
+    assert gc.isenabled()
+    seen.clear()
+    bad = json.loads(snap)
+    bad["edges"][0]["experience"] += 1.0
+    r = client.post("/v1/maps/import", content=json.dumps(bad), headers=JSON)
+    assert_problem(r, 422, "invalid_snapshot")
+    gc.collect()
+    assert seen[0] == ("parsed", False) and seen[1][0] == "freed"
+    assert gc.isenabled()
 
 
 def test_empty_map_round_trip(client: TestClient) -> None:

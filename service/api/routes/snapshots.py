@@ -17,7 +17,7 @@ from service.domain.ingest import load_json
 from service.domain.params import TGNGParams
 from service.domain.schemas import MapPublic
 from service.exceptions import InvalidSnapshot
-from service.storage import export, store
+from service.storage import collector, export, store
 from service.storage.db import write_session
 
 router = APIRouter(prefix="/v1/maps", tags=["snapshots"])
@@ -151,8 +151,7 @@ async def import_map(
     require_json(request, "the snapshot")
     body = await request.body()
 
-    def create() -> MapPublic:
-        data = load_json(body, "the snapshot")
+    def create(data: Any) -> MapPublic:
         name, state = export.from_node_link(
             data, max_nodes=settings.max_nodes_import, max_degree=settings.max_degree_import
         )
@@ -165,7 +164,18 @@ async def import_map(
             session.commit()
             return to_public(row)
 
-    public = await run_in_threadpool(create)
+    def parse_and_create() -> MapPublic:
+        # The collector stays paused from the parse until the parsed snapshot is freed: its
+        # millions of lists and dicts were made with it paused, so the first collection after
+        # a resume would walk them all (0.2 s for a 95 MB snapshot) and find nothing to free.
+        with collector.paused:
+            data = load_json(body, "the snapshot")
+            try:
+                return create(data)
+            finally:
+                del data  # freed here, before the collector resumes
+
+    public = await run_in_threadpool(parse_and_create)
     return JSONResponse(
         public.model_dump(mode="json"),
         status_code=status.HTTP_201_CREATED,
