@@ -117,6 +117,44 @@ def test_from_json_is_strict(state, key, value, message):
         TGNGState.from_json(obj)
 
 
+@pytest.mark.parametrize(
+    ("key", "change", "message"),
+    [
+        ("motors", lambda v: v.__setitem__(-1, [v[-1][0], v[-1][1] + [0.0]]), "shape"),
+        ("motors", lambda v: v.__setitem__(0, tuple(v[0])), "motors must be numbers"),
+        ("motors", lambda v: v[0].__setitem__(1, tuple(v[0][1])), "motors must be numbers"),
+        ("motors", lambda v: v[0].__setitem__(1, "ab"), "motors must be numbers"),
+        ("motors", lambda v: v[1][0].__setitem__(0, True), "motors must be numbers"),
+        ("motors", lambda v: v[2][1].__setitem__(1, None), "motors must be numbers"),
+        ("motors", lambda v: v[2][1].__setitem__(1, 10**400), "too large"),
+        ("motors", lambda v: v.__setitem__(slice(None), v[:-1]), "shape"),
+        ("experience", lambda v: v[-1].__setitem__(0, [1.0]), "experience must be numbers"),
+        ("edges", lambda v: v.__setitem__(len(v) // 2, "01"), "edges must be integers"),
+        ("nodes", lambda v: v.__setitem__(-1, v[-1][:1]), "nodes must be numbers of shape"),
+    ],
+)
+def test_from_json_checks_every_level_of_a_nested_array(state, key, change, message):
+    """A list of another length, a tuple or a string at any level (which a concatenation of
+    the level would take apart), a bool, None or an overflowing number among the leaves."""
+    obj = state.to_json()
+    assert len(obj[key]) >= 3
+    change(obj[key])
+    with pytest.raises(InvalidState, match=message):
+        TGNGState.from_json(obj)
+
+
+def test_from_json_reads_integers_where_floats_belong_as_float_does(state):
+    """Rounded to the nearest float64, as float(i) and np.array do (2**53 + 1 is not a float)."""
+    obj = state.to_json()
+    values = [2**53 + 1, -(2**70) - 1, 3, 2**63 + 2**11, -0.0, 5e-324]
+    obj["nodes"][0] = values[:2]
+    obj["age"][: len(values) - 2] = [abs(v) for v in values[2:]]
+    got = TGNGState.from_json(obj)
+    assert got.nodes[0].tolist() == [float(v) for v in values[:2]]
+    assert got.nodes[0].tobytes() == np.array(values[:2], dtype=np.float64).tobytes()
+    assert got.age[: len(values) - 2].tolist() == [float(abs(v)) for v in values[2:]]
+
+
 def test_from_json_needs_every_field(state):
     obj = state.to_json()
     del obj["age"]
