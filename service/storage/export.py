@@ -9,8 +9,9 @@ import json
 import re
 from array import array
 from collections.abc import Iterator
-from itertools import chain, repeat
-from operator import itemgetter
+from functools import reduce
+from itertools import repeat
+from operator import iconcat, itemgetter
 from typing import Any
 from xml.sax.saxutils import escape
 
@@ -191,7 +192,8 @@ def _edges_agree(given: Any, state: TGNGState) -> bool:
         _column_equal(given_source, source)
         and _column_equal(given_target, target)
         and _column_equal(given_experience, experience)
-        and _column_equal(list(chain.from_iterable(motor)), motors.ravel())
+        # the lists' items in one list, each list copied at once by list.extend from C
+        and _column_equal(reduce(iconcat, motor, []), motors.ravel())
     )
 
 
