@@ -14,7 +14,7 @@ import threading
 import time
 from typing import Any
 
-from tgng.cli import DEFAULT_THETA, CLIError, integer, progress_bar
+from tgng.cli import CLIError, integer, progress_bar
 from tgng.cli import maze as maze_layout
 from tgng.cli import theta as theta_value
 from tgng.world import SENSORS
@@ -461,7 +461,7 @@ def add_explore_parser(subparsers: Any) -> None:
         "--theta",
         type=theta_value,
         default=None,
-        help="TGNG theta, a number > 0 or 'auto' (default: auto xy, 5 distance)",
+        help="TGNG theta, a number > 0 or 'auto' (default: the learner's, auto)",
     )
     p.add_argument("--map-id", type=integer(1), default=None, help="continue this map instead")
     p.add_argument("--goals", type=integer(0), default=3, help="goals to plan to (default: 3)")
@@ -538,12 +538,11 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
     maze = Maze.load(args.maze)
     _check(c.get("/health"))
     if args.map_id is None:
-        theta = DEFAULT_THETA[args.sensor] if args.theta is None else args.theta
         dim = 2 if args.sensor == "xy" else 8
         body: dict[str, Any] = {
             "name": f"{args.maze}-{args.sensor}-seed{args.seed}",
             "sensor_dim": dim,
-            "params": {"theta": theta},
+            "params": {} if args.theta is None else {"theta": args.theta},
         }
         m = _check(c.post("/v1/maps", json=body))
         print(f"created map {m['id']} ({m['name']})")

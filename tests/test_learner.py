@@ -1,6 +1,7 @@
 """The TGNG learner: eqs. 1 and 2 on hand-computed cases, insertion, ageing, streaming."""
 
 import json
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -180,15 +181,39 @@ def test_map_grows_less_for_larger_theta():
     assert nodes[0] > nodes[1] > nodes[2]
 
 
-def test_auto_theta_follows_the_geometric_mean_input_change():
-    traj = explore("teleport", 5_000, sensor="distance", seed=0)
+def _running_median(changes: np.ndarray) -> float:
+    """The Robbins-Monro recursion the learner runs, written out: log m moves kernel.MEDIAN_RATE / n
+    towards log |dx| of the n-th change."""
+    m = float(changes[0])
+    for n, change in enumerate(changes[1:], start=2):
+        if change != m:
+            m *= math.exp(math.copysign(kernel.MEDIAN_RATE, change - m) / n)
+    return m
+
+
+def test_auto_theta_follows_the_median_input_change():
+    traj = explore("teleport", 20_000, sensor="distance", seed=0)
     model = TGNG(theta="auto").partial_fit(traj.sensors, traj.motors, traj.resets)
     state = model.get_state()
     steps = np.linalg.norm(np.diff(traj.sensors, axis=0), axis=1)
     steps = steps[steps > 0]
-    assert state.input_change == pytest.approx(np.exp(np.log(steps).mean()), rel=1e-9)
+    assert state.input_change == pytest.approx(_running_median(steps), rel=1e-9)
     assert state.n_changes == len(steps)
-    assert state.input_change < 0.8 * steps.mean()  # the heavy tail moves it far less
+    # it has found the sample median; the jumps of rays passing corners, a minority of the
+    # steps, pull the geometric mean and the mean far above it
+    assert state.input_change == pytest.approx(np.median(steps), rel=0.05)
+    assert state.input_change < 0.8 * np.exp(np.log(steps).mean()) < 0.8 * steps.mean()
+
+
+def test_auto_theta_is_the_same_at_any_step_length_in_steps():
+    # x,y sensors: every move changes the reading by the step length (up to rounding), so
+    # the median is the step length and theta is auto_factor steps whatever the step; the
+    # estimate, once it has crossed that value, stays within one gain MEDIAN_RATE / n of it
+    for step in (0.5, 0.2):
+        traj = explore("maze", 3_000, step_length=step, seed=1)
+        model = TGNG(theta="auto").partial_fit(traj.sensors, traj.motors, traj.resets)
+        n = model.get_state().n_changes
+        assert abs(math.log(model.input_change_ / step)) <= kernel.MEDIAN_RATE / n + 1e-12
 
 
 @pytest.mark.parametrize(
@@ -368,7 +393,7 @@ def test_stall_forgets_the_out_edges_a_failed_move_contradicts():
     assert model.motors_[e12][0].tolist() == before.motors_[e12][0].tolist()
     assert model.experience_[e01].tolist() == before.experience_[e01].tolist()
     # the stalled steps (changes 0.01 and 0) are left out of the mean input change, which
-    # stays the geometric mean of the five moves of 1
+    # stays the median of the five moves of 1
     assert model.get_state().input_change == 1.0
     # without stall the same stream keeps every edge
     plain = TGNG(**params).partial_fit(X, M)

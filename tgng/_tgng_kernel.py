@@ -156,6 +156,12 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
             k += 1
 
 
+#: Gain of the running median of the input change (theta="auto", stall): the n-th change
+#: moves log m by MEDIAN_RATE / n towards itself. Robbins-Monro converges to the median when
+#: MEDIAN_RATE times the density of log |dx| there exceeds 1/2; the change streams measured
+#: (x,y with noise, distance sensors) have densities of about 0.7 to 1.9 per unit of log.
+MEDIAN_RATE = 0.5
+
 #: cos 45 degrees: a failed motor counts against the out-edges whose motor vector points
 #: within 45 degrees of it.
 BLOCKED_COS = math.sqrt(0.5)
@@ -202,14 +208,14 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
 
     ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
-    instead ``auto_kappa`` times the running geometric mean of the change of
-    sensory input between consecutive readings (theta="auto"; steps without change
-    are left out). Edges older than ``max_age`` are removed (inf: never); an edge
-    ages by one each step its node wins, or with ``age_transitions`` only on the
-    steps where the winner changes. ``adapt`` > 0 moves the winner's prototype that
+    instead ``auto_kappa`` times the running median of the change of sensory input
+    between consecutive readings (theta="auto"; steps without change are left out).
+    Edges older than ``max_age`` are removed (inf: never); an edge ages by one each
+    step its node wins, or with ``age_transitions`` only on the steps where the winner
+    changes. ``adapt`` > 0 moves the winner's prototype that
     fraction of the way to the input (GNG step 6, the winner only). ``stall`` > 0 marks
-    a step whose input changed by less than ``stall`` times the running geometric mean
-    change, under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
+    a step whose input changed by less than ``stall`` times the running median change,
+    under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
     steps are left out of the mean.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
@@ -256,9 +262,9 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         s2 = prev[0]  # Step 3, second winner: the previous iteration's nearest node.
         if degree[s1] + 2 > adj.shape[1] or (s2 >= 0 and degree[s2] + 2 > adj.shape[1]):
             return t - start, FULL_DEGREE
-        # theta="auto": the threshold follows the geometric mean change of input per
-        # step, which the rare large jumps (teleports, a distance ray passing a corner)
-        # move far less than they move the arithmetic mean.
+        # theta="auto": the threshold follows the median change of input per step,
+        # which the large jumps (teleports, a distance ray passing a corner) do not move:
+        # they are a minority of steps, whatever their size.
         th = theta
         blocked = False
         if (auto_kappa > 0.0 or stall > 0.0) and not reset:
@@ -273,13 +279,17 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
                 # A failed move: the motor pushed, the input (almost) did not change.
                 blocked = push > 0.0 and math.sqrt(step) < stall * scalars[1]
             if step > 0.0 and not blocked:
-                scalars[2] += 1.0  # running mean of log |dx| over the steps that change
+                # Running median m of |dx| over the steps that change, by stochastic
+                # approximation (Robbins-Monro) in log space:
+                #   log m <- log m + MEDIAN_RATE sign(log |dx| - log m) / n.
+                scalars[2] += 1.0
+                change = math.sqrt(step)
                 if scalars[2] == 1.0:
-                    scalars[1] = math.sqrt(step)
-                else:
-                    log_mean = math.log(scalars[1])
-                    log_mean += (0.5 * math.log(step) - log_mean) / scalars[2]
-                    scalars[1] = math.exp(log_mean)
+                    scalars[1] = change
+                elif change > scalars[1]:
+                    scalars[1] *= math.exp(MEDIAN_RATE / scalars[2])
+                elif change < scalars[1]:
+                    scalars[1] *= math.exp(-MEDIAN_RATE / scalars[2])
         if auto_kappa > 0.0:
             th = auto_kappa * scalars[1]
         # eq. 1: eps <- eps + delta (d - eps)

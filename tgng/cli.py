@@ -36,9 +36,6 @@ SERVICE_COMMANDS = ("serve", "explore", "keys")
 
 #: The paper's thresholds per sensor kind (sections III-B and III-C): the reproduction's.
 PAPER_THETA: dict[str, float | str] = {"xy": 0.4, "distance": 5.0}
-#: The threshold per sensor kind when none is given: the learner's default ("auto") for x,y,
-#: the paper's 5 for distance sensors, which "auto" does not suit (docs/robustness.md).
-DEFAULT_THETA: dict[str, float | str] = {"xy": "auto", "distance": 5.0}
 
 
 class CLIError(TGNGError):
@@ -233,8 +230,8 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", choices=SENSORS, default="xy",
                         help="xy: absolute position; distance: eight wall distances (default: xy)")
     parser.add_argument("--theta", type=theta, default=None,
-                        help="insertion threshold theta_eps, or 'auto' (default: auto for xy, "
-                             "5 for distance)")
+                        help="insertion threshold theta_eps, or 'auto' (default: the "
+                             f"learner's, {defaults['theta']})")
     parser.add_argument("--delta", type=number(0, 1, high_closed=True),
                         default=defaults["delta"],
                         help=f"leak delta of the error filter, eq. 1, in (0, 1] "
@@ -274,7 +271,7 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
 
 def learning_options(args: argparse.Namespace) -> dict[str, Any]:
     """Keyword arguments of :func:`tgng.evaluation.run_seed` from parsed options."""
-    theta = DEFAULT_THETA[args.sensor] if args.theta is None else args.theta
+    theta = TGNG().theta if args.theta is None else args.theta  # None: the learner's default
     return {
         "maze": args.maze,
         "sensor": args.sensor,
@@ -405,8 +402,7 @@ def _learn_with_progress(args: argparse.Namespace) -> tuple[Any, Any]:
     """
     from tgng.world import explore
 
-    options: dict[str, Any] = {
-        "theta": DEFAULT_THETA[args.sensor] if args.theta is None else args.theta}
+    options: dict[str, Any] = {"theta": args.theta}
     check_learner({"learner": options})
     traj = explore(args.explore, args.steps, sensor=args.sensor, seed=args.seed)
     model = TGNG(**options)
@@ -595,8 +591,8 @@ def add_render_parser(sub: Any) -> None:
                      help="exploration steps (default: 300000)")
     new.add_argument("--seed", type=integer(0), default=0, help="exploration seed (default: 0)")
     new.add_argument("--sensor", choices=SENSORS, default="xy", help="default: xy")
-    new.add_argument("--theta", type=theta, default=None,
-                     help="insertion threshold (default: auto for xy, 5 for distance)")
+    new.add_argument("--theta", type=theta, default=TGNG().theta,
+                     help=f"insertion threshold (default: {TGNG().theta})")
     new.add_argument("--save-map", metavar="FILE", default=None,
                      help="also write the map as JSON (TGNGState.to_json())")
     q = p.add_argument_group("what to draw")

@@ -39,13 +39,13 @@ class TGNG:
     theta : float or "auto", default "auto"
         :math:`\theta_\epsilon`, the insertion threshold on the global error, in
         sensor units. The paper uses .4 for (x, y) and 5 for distance sensors.
-        ``"auto"`` sets it online to ``auto_factor`` times the running geometric
-        mean of the change of input between consecutive readings (the paper's first
-        open challenge): about .41 for (x, y) at the paper's step of .5 block, and
-        nodes about a step apart at any other step length or sampling rate (no node is inserted
-        before the input has changed once between consecutive readings). It does not
-        suit distance sensors (docs/robustness.md, section 5): give them a number, such
-        as the paper's 5.
+        ``"auto"`` sets it online to ``auto_factor`` times the running median of the
+        change of input between consecutive readings (the paper's first open
+        challenge): .35 for (x, y) at the paper's step of .5 block, and nodes about a
+        step apart at any other step length or sampling rate; about 9 for the paper's
+        eight distance sensors at that step, where the large jumps of a ray passing a
+        corner, a minority of steps, leave the median alone (no node is inserted
+        before the input has changed once between consecutive readings).
     delta : float, default 0.3
         :math:`\delta`, the leak of the low-pass filter on the error (eq. 1), in
         (0, 1].
@@ -64,8 +64,9 @@ class TGNG:
         than ``max_age`` are removed. This forgets the long edges laid while the
         map was sparse, which no single motor vector can follow once nodes have
         grown between their ends. None keeps every edge forever.
-    auto_factor : float, default 0.8
-        With ``theta="auto"``: threshold per unit of the geometric mean input change.
+    auto_factor : float, default 0.7
+        With ``theta="auto"``: threshold per unit of the median input change (chosen
+        on training layouts for both sensors, docs/robustness.md, section 3).
     ageing : {"steps", "transitions"}, default "steps"
         What ``max_age`` counts: every step the winner's edges age by one
         (``"steps"``, GNG step 4 as written), or only on the steps where the winner
@@ -99,7 +100,7 @@ class TGNG:
     stall : float, default 0.0
         :math:`\rho`, the detection of failed moves, for a world that changes: a step
         whose motor is non-zero but whose input changed by less than ``stall`` times the
-        running geometric mean change of the input (steps that change it) is a failed
+        running median change of the input (steps that change it) is a failed
         move, say into a passage that has closed. The winner's out-edges whose mean motor
         vector points within 45 degrees of that motor then lose their experience in that
         direction (:math:`exp_{uv} \leftarrow 0`), so plans stop crossing where the
@@ -126,8 +127,9 @@ class TGNG:
     error_ : float
         :math:`\epsilon`, the global error (eq. 1).
     input_change_ : float
-        The running geometric mean of the change of input between consecutive readings
-        (the steps that change it, failed moves left out); kept when ``theta="auto"`` or
+        The running median of the change of input between consecutive readings
+        (the steps that change it, failed moves left out), a Robbins-Monro estimate in
+        log space (``tgng._tgng_kernel.MEDIAN_RATE``); kept when ``theta="auto"`` or
         ``stall`` > 0, else 0.
     previous_winner_ : int
         The node nearest to the last input (-1 before any input or after a reset
@@ -195,7 +197,7 @@ class TGNG:
         beta_m: float = 0.05,
         association: str = "winner",
         max_age: int | None = 50,
-        auto_factor: float = 0.8,
+        auto_factor: float = 0.7,
         ageing: str = "steps",
         min_share: float = 0.0,
         confidence: float = 3.0,

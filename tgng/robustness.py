@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from tgng.learner import TGNG
 from tgng.world.env import STEP_LENGTH
 from tgng.world.generate import STYLES
 
@@ -109,17 +110,16 @@ def training_case(case: Case, n_layouts: int, offset: int = 0) -> Case:
     return replace(case, layouts=tuple(training_layouts(n_layouts, offset=offset)))
 
 
-def run_case(case: Case, *, seeds: int = 10, jobs: int = 1, learner: dict[str, Any] | None = None,
-             theta: dict[str, float] | None = None) -> list[dict[str, Any]]:
+def run_case(case: Case, *, seeds: int = 10, jobs: int = 1,
+             learner: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Learn and score every layout, step length and seed of ``case``; one row each.
 
-    ``learner`` overrides TGNG parameters on top of the case's; ``theta`` the default
-    threshold per sensor (:data:`tgng.cli.DEFAULT_THETA`).
+    ``learner`` overrides TGNG parameters on top of the case's (and those on top of the
+    learner's defaults, with either sensor).
     """
-    from tgng.cli import DEFAULT_THETA, run_seeds  # the CLI's runner (parallel seeds)
+    from tgng.cli import run_seeds  # the CLI's runner (parallel seeds)
 
-    thetas = {**DEFAULT_THETA, **(theta or {})}
-    params = {"theta": thetas[case.sensor], **case.learner, **(learner or {})}
+    params = {**case.learner, **(learner or {})}
     rows = []
     for layout in case.layouts:
         for step_length in case.step_lengths:
@@ -196,7 +196,9 @@ def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int =
             print(f"[robustness {split}] {name}: {len(case.layouts)} layouts x "
                   f"{len(case.step_lengths)} step lengths x {seeds} seeds", file=log, flush=True)
         rows = run_case(case, seeds=seeds, jobs=jobs, learner=learner)
-        out["cases"][name] = {"target": case.target, "summary": summarize(rows), "rows": rows}
+        params = TGNG(**{**case.learner, **(learner or {})}).get_params()  # every value used
+        out["cases"][name] = {"target": case.target, "learner": params,
+                              "summary": summarize(rows), "rows": rows}
     return out
 
 

@@ -1,10 +1,9 @@
 """Sensitivity of the map to its parameters, with 95% confidence intervals and paired tests.
 
-Each sweep changes one parameter from the defaults (:class:`tgng.learner.TGNG`, the
-planner's γ, and θ as ``tgng evaluate`` sets it: ``"auto"`` for x,y, 5 for distance sensors)
-and learns the teleporter maze with the same seeds, so the values of a sweep
-are compared seed by seed (the same seed explores from the same start with the same
-random generator). For each value the report gives the mean
+Each sweep changes one parameter from the defaults (:class:`tgng.learner.TGNG`, θ
+``"auto"`` among them, and the planner's γ) and learns the teleporter maze with the same
+seeds, so the values of a sweep are compared seed by seed (the same seed explores from
+the same start with the same random generator). For each value the report gives the mean
 success out of 72, its 95% confidence interval over seeds (t distribution), and the paired
 difference from the default value with a Wilcoxon signed-rank test.
 
@@ -86,10 +85,7 @@ def _score(layout: str, seed: int, *, learner: dict[str, Any], gamma: float = GA
     """Success of one seed's map, per control mode (``steps``, or ``blocks`` travelled)."""
     n = round(blocks / step_length) if steps is None else steps
     traj = explore(layout, n, sensor=sensor, step_length=step_length, seed=seed)
-    from tgng.cli import DEFAULT_THETA  # the threshold per sensor when none is given
-
-    model = TGNG(**{"theta": DEFAULT_THETA[sensor], **learner}).fit(traj.sensors, traj.motors,
-                                                                    traj.resets)
+    model = TGNG(**learner).fit(traj.sensors, traj.motors, traj.resets)
     graph = model.graph()
     return [score_map(graph, layout, sensor=sensor, mode=mode, gamma=gamma,
                       max_steps=step_limit(step_length), max_step=step_length,
