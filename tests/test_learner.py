@@ -430,3 +430,14 @@ def test_a_state_without_a_newer_parameter_keeps_the_value_it_was_learned_with()
     old.partial_fit(traj.sensors[:500], traj.motors[:500])
     assert restored.get_state().differences(old.get_state()) == []
     assert TGNG().confidence == 3.0 and TGNG().adapt == 0.05
+
+
+def test_a_state_without_auto_factor_keeps_the_factor_it_was_learned_with():
+    traj = explore("teleport", 3_000, seed=4)
+    old = TGNG(theta="auto", auto_factor=0.8).partial_fit(traj.sensors, traj.motors, traj.resets)
+    params = {k: v for k, v in old.get_params().items() if k != "auto_factor"}
+    restored = TGNG.from_state(replace(old.get_state(), params=params))
+    assert restored.auto_factor == 0.8 != TGNG().auto_factor  # stored before it changed
+    restored.partial_fit(traj.sensors[:500], traj.motors[:500])
+    old.partial_fit(traj.sensors[:500], traj.motors[:500])
+    assert restored.get_state().differences(old.get_state()) == []

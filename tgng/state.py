@@ -41,7 +41,8 @@ MAX_VALUE = 1e150
 #: does not name it was learned without the mechanism (the paper's learner), whatever the
 #: learner's default is today. :meth:`TGNGState.learner_params` fills them in.
 ABSENT_PARAMS: Mapping[str, Any] = {"theta": 0.4, "min_share": 0.0, "confidence": 0.0,
-                                    "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0}
+                                    "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0,
+                                    "auto_factor": 0.8}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -82,8 +83,8 @@ class TGNGState:
     n_steps : int
         Readings learned so far.
     input_change, n_changes : float
-        The running mean of the input change per step behind ``theta="auto"``, and how many
-        changes it averages.
+        The running median of the input change per step behind ``theta="auto"`` (and
+        ``stall``), and how many changes it has seen.
     """
 
     params: Mapping[str, Any]

@@ -51,13 +51,16 @@ def _far_apart(graph: SensorimotorGraph) -> tuple[int, int]:
 def test_plan_equals_library_plan(client: TestClient, teleport: dict, teleport_map: int) -> None:
     graph = teleport["graph"]
     start, goal = _far_apart(graph)
+    # Effort is subtracted from activations (eq. 3 with effort), so an effort above the goal's
+    # activation at the start cuts the start off: take a tenth of it, whatever the map learned.
+    effort = 0.1 * plan(graph, start, goal, gamma=0.8).activation
     for constraints, body in [
         (None, {}),
         (
             Constraints(direction_penalties={"+x": 0.5, "-1": 0.2}),
             {"direction_penalties": {"+x": 0.5, "-1": 0.2}},
         ),
-        (Constraints(effort=0.01), {"effort": 0.01}),
+        (Constraints(effort=effort), {"effort": effort}),
     ]:
         r = client.post(
             f"/v1/maps/{teleport_map}/plan",
