@@ -32,6 +32,53 @@ def _unique_pairs(edges: np.ndarray) -> bool:
     return len(np.unique(pairs, axis=0)) == len(pairs)
 
 
+def directed_edges(n_nodes: int, edges: np.ndarray, experience: np.ndarray,
+                   motors: np.ndarray, min_share: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    r"""The traversable directed edges of an undirected edge table, by source then target.
+
+    Parameters
+    ----------
+    n_nodes : int
+    edges : (E, 2) int64 ``[u, v]``, unique pairs; experience : (E, 2) ``[exp_uv, exp_vu]``;
+    motors : (E, 2, m) ``[mv_uv, mv_vu]`` (any shape with E = 0).
+    min_share : float, default 0
+        A direction ``u -> v`` is kept if :math:`exp_{uv} > 0` and its share
+        :math:`s_{uv} = exp_{uv} / \max_w exp_{uw}` is at least ``min_share``.
+
+    Returns
+    -------
+    src, dst, exp, motor, share
+        One row per kept direction, ordered by ``(src, dst)``; ``share`` is :math:`s_{uv}`
+        of each, or None when ``min_share`` is 0 (the caller computes it if it needs it).
+    """
+    e = len(edges)
+    src = edges.T.ravel()  # u -> v for every edge, then v -> u
+    dst = edges[:, ::-1].T.ravel()
+    exp = experience.T.ravel()
+    keep = exp > 0
+    share = None
+    if min_share > 0 and keep.any():
+        best = _best(n_nodes, src, exp)
+        share = exp / np.where(keep, best, 1.0)  # s_uv; only read where exp > 0
+        keep &= exp >= min_share * best
+    pos = np.flatnonzero(keep)
+    # Pairs are unique, so one int64 key per direction sorts as lexsort((dst, src)) does.
+    pos = pos[np.argsort(src[pos] * np.int64(n_nodes) + dst[pos])]
+    # Direction p is edge p's forward half (p < E) or edge p - E's backward one.
+    halves = (motors.reshape(2 * e, motors.shape[-1]) if motors.ndim == 3
+              else np.zeros((0, 2)))
+    motor = halves[np.where(pos < e, 2 * pos, 2 * (pos - e) + 1)]
+    return src[pos], dst[pos], exp[pos], motor, None if share is None else share[pos]
+
+
+def _best(n_nodes: int, src: np.ndarray, exp: np.ndarray) -> np.ndarray:
+    r""":math:`\max_w exp_{uw}` of each direction's source ``u``."""
+    best = np.zeros(n_nodes)
+    np.maximum.at(best, src, exp)
+    return best[src]
+
+
 @dataclass(frozen=True, eq=False)
 class SensorimotorGraph:
     r"""Traversable directed edges of a TGNG map in compressed sparse row form.
@@ -104,27 +151,15 @@ class SensorimotorGraph:
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         experience = np.asarray(experience, dtype=np.float64).reshape(-1, 2)
         motors = np.asarray(motors, dtype=np.float64)
-        m = motors.shape[-1] if motors.ndim == 3 else 0
         if not _unique_pairs(edges):
             raise ValueError("edges must be unique: one row per pair of nodes")
-        src = np.concatenate([edges[:, 0], edges[:, 1]])
-        dst = np.concatenate([edges[:, 1], edges[:, 0]])
-        exp = np.concatenate([experience[:, 0], experience[:, 1]])
-        mv = (np.concatenate([motors[:, 0], motors[:, 1]]) if m
-              else np.zeros((0, 2)))
-        keep = exp > 0
-        share = None
-        if (min_share > 0 or confidence > 0) and keep.any():
-            best = np.zeros(len(nodes))
-            np.maximum.at(best, src, exp)
-            share = exp / np.where(keep, best[src], 1.0)  # s_uv; only read where exp > 0
-            keep &= exp >= min_share * best[src]
-        src, dst, exp, mv = src[keep], dst[keep], exp[keep], mv[keep]
-        order = np.lexsort((dst, src))  # by source, then target: deterministic rows
-        src, dst, exp, mv = src[order], dst[order], exp[order], mv[order]
+        src, dst, exp, mv, share = directed_edges(len(nodes), edges, experience, motors,
+                                                  min_share)
         kappa = None
         if confidence > 0:
-            kept = share[keep][order] if share is not None else np.ones(len(src))
+            if share is None and len(src):
+                share = exp / _best(len(nodes), src, exp)  # every kept exp is > 0
+            kept = share if share is not None else np.ones(len(src))
             # kappa_uv = min(1, s_uv / s_0)^c, in (0, 1] since s_uv > 0 where exp_uv > 0;
             # bounded below by the least positive float, so that -log kappa stays finite
             # (min(s, s_0) / s_0 is min(1, s / s_0) without overflow for a tiny s_0)

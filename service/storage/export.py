@@ -22,7 +22,7 @@ from service.exceptions import DegreeTooLarge, InvalidSnapshot, NotTwoDimensiona
 from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
 from service.storage.store import interleave
 from tgng.exceptions import InvalidState
-from tgng.graph import SensorimotorGraph
+from tgng.graph import SensorimotorGraph, directed_edges
 from tgng.state import MAX_VALUE, TGNGState
 
 FORMAT = "tgng-map"
@@ -127,25 +127,11 @@ def _out_edges(state: TGNGState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     """Source, target, experience and motor of each traversable directed edge of ``state``, in
     the order :meth:`SensorimotorGraph.from_state` lists them (by source, then target): the
     columns of :func:`to_node_link`'s edge list, without the rest of the graph (its CSR index,
-    its confidence factors) and sorted by one int64 key per edge instead of ``np.lexsort``,
-    a fifth of the time (pairs are unique, so both orders are the same)."""
-    p = state.learner_params()
-    e, n = len(state.edges), state.n_nodes
-    src = state.edges.T.ravel()  # u -> v for every edge, then v -> u
-    dst = state.edges[:, ::-1].T.ravel()
-    exp = state.experience.T.ravel()
-    keep = exp > 0
-    min_share = float(p["min_share"])
-    if min_share > 0 and keep.any():  # as SensorimotorGraph.from_edges keeps an edge
-        best = np.zeros(n)
-        np.maximum.at(best, src, exp)
-        keep &= exp >= min_share * best[src]
-    pos = np.flatnonzero(keep)
-    pos = pos[np.argsort(src[pos] * np.int64(n) + dst[pos])]
-    # Directed edge p is row p of the edge table's forward halves, or p - e of its backward.
-    halves = state.motors.reshape(2 * e, state.motor_dim)  # rows: edge 0 forward, backward, ...
-    motor = halves[np.where(pos < e, 2 * pos, 2 * (pos - e) + 1)]
-    return src[pos], dst[pos], exp[pos], motor
+    its confidence factors)."""
+    min_share = float(state.learner_params()["min_share"])
+    src, dst, exp, motor, _ = directed_edges(state.n_nodes, state.edges, state.experience,
+                                             state.motors, min_share)
+    return src, dst, exp, motor
 
 
 #: Largest magnitude below which every integer converts to a float64 exactly.
