@@ -95,8 +95,7 @@ def test_import_keeps_the_collector_paused_until_the_parsed_snapshot_is_freed(
     bad["edges"][0]["experience"] += 1.0
     r = client.post("/v1/maps/import", content=json.dumps(bad), headers=JSON)
     assert_problem(r, 422, "invalid_snapshot")
-    gc.collect()
-    assert seen[0] == ("parsed", False) and seen[1][0] == "freed"
+    assert seen == [("parsed", False), ("freed", False)]
     assert gc.isenabled()
 
 

@@ -1,6 +1,7 @@
 """Whole-map snapshots: export in three formats, and import of the exact JSON form."""
 
 import json
+import traceback
 import zlib
 from collections.abc import Iterable, Iterator
 from enum import StrEnum
@@ -123,6 +124,16 @@ def read_snapshot(
     return StreamingResponse(iter(pieces), media_type=_MEDIA[format], headers=headers)
 
 
+def _drop_locals(exc: BaseException | None) -> None:
+    """Clear the finished frames of an exception's traceback, and of those it was raised
+    from, so that the objects their locals refer to can be freed now."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        traceback.clear_frames(exc.__traceback__)
+        exc = exc.__cause__ or exc.__context__
+
+
 @router.post(
     "/import",
     response_model=MapPublic,
@@ -172,6 +183,9 @@ async def import_map(
             data = load_json(body, "the snapshot")
             try:
                 return create(data)
+            except Exception as exc:
+                _drop_locals(exc)  # a refused snapshot's frames hold the document too
+                raise
             finally:
                 del data  # freed here, before the collector resumes
 
