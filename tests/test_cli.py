@@ -204,6 +204,21 @@ def test_debug_shows_the_traceback_and_an_unexpected_error_is_one_line(monkeypat
             main(argv)
 
 
+@pytest.mark.parametrize("sensor", ["xy", "distance"])
+def test_evaluate_and_render_learn_with_the_learners_threshold_for_either_sensor(sensor):
+    """No threshold given: the learner's default ("auto") for both sensors, not a per-sensor
+    table (the reproduction's experiments keep the paper's .4 and 5, tests/test_experiments)."""
+    from tgng.learner import TGNG
+
+    parser = tgng.cli.build_parser()
+    args = parser.parse_args(["evaluate", "--sensor", sensor])
+    assert tgng.cli.learning_options(args)["learner"]["theta"] == TGNG().theta == "auto"
+    args = parser.parse_args(["render", "--explore", "teleport", "--sensor", sensor, "-o", "x.svg"])
+    assert args.theta is None  # render --explore then builds TGNG() with no theta
+    given = parser.parse_args(["evaluate", "--sensor", sensor, "--theta", "5"])
+    assert tgng.cli.learning_options(given)["learner"]["theta"] == 5
+
+
 def test_evaluate_refuses_a_json_file_in_a_missing_folder(tmp_path, capsys):
     out = tmp_path / "missing" / "out.json"
     status, line = _fails(["evaluate", "--steps", "100", "--seeds", "1", "--json", str(out)],

@@ -202,7 +202,7 @@ def test_auto_theta_follows_the_median_input_change():
     # it has found the sample median; the jumps of rays passing corners, a minority of the
     # steps, pull the geometric mean and the mean far above it
     assert state.input_change == pytest.approx(np.median(steps), rel=0.05)
-    assert state.input_change < 0.8 * np.exp(np.log(steps).mean()) < 0.8 * steps.mean()
+    assert state.input_change < 0.8 * np.exp(np.log(steps).mean())
 
 
 def test_auto_theta_is_the_same_at_any_step_length_in_steps():

@@ -336,12 +336,16 @@ DIAMOND = [(0, 1, [1.0, 0.0]), (0, 2, [0.0, 2.0]), (1, 3, [0.0, 1.0]), (2, 3, [2
 CONSTRAINTS = [
     (None, 0.9),
     (Constraints({"+x": 0.5, "-1": 0.2}), 0.8),
-    (Constraints(effort=0.01), 0.9),
+    # effort is subtracted from activations: 0.005 per unit of motor cuts off a tenth of the
+    # pairs of the 600-step map below that no other constraint cuts (13,318 of 29,241 pairs
+    # unreachable against 11,040 without constraints)
+    (Constraints(effort=0.005), 0.9),
     (Constraints(avoid_nodes={3, 10, 50}), 0.95),
 ]
 
 
-@pytest.fixture(scope="module", params=[{}, {"confidence": 3.0}], ids=["plain", "confidence"])
+@pytest.fixture(scope="module", params=[{"confidence": 0.0}, {"confidence": 3.0}],
+                ids=["plain", "confidence"])
 def small_map(request):
     tr = explore("teleport", 600, seed=3)
     return TGNG(**request.param).partial_fit(tr.sensors, tr.motors, resets=tr.resets).graph()

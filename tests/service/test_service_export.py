@@ -157,6 +157,12 @@ def test_one_value_changed_in_any_column_disagrees(
     assert not _edges_agree(given, state)
 
 
+def _value(edges: list[dict[str, Any]], column: str, at: float) -> Any:
+    seen: list[Any] = []
+    _edit(edges, column, at, lambda v: seen.append(v) or v)
+    return seen[0]
+
+
 @pytest.mark.parametrize("at", POSITIONS)
 @pytest.mark.parametrize("column", COLUMNS)
 def test_a_value_of_another_type_but_equal_agrees(
@@ -165,11 +171,18 @@ def test_a_value_of_another_type_but_equal_agrees(
     """1.0 == 1 and True == 1: an integer node as a float, an integral float as an integer
     (the parser's choice, not the snapshot's meaning), as the rule of tuples says."""
     state, expected = snapshot
-    given = copy.deepcopy(expected)
-    _edit(given, column, at, lambda v: float(v) if type(v) is int else v)
-    _edit(given, column, at, lambda v: int(v) if type(v) is float and v.is_integer() else v)
-    assert _edges_agree(given, state)
-    assert _by_tuples(given, expected)
+    retyped = 0
+    for change in (lambda v: float(v) if type(v) is int else v,
+                   lambda v: int(v) if type(v) is float and v.is_integer() else v):
+        given = copy.deepcopy(expected)
+        _edit(given, column, at, change)
+        if type(_value(given, column, at)) is type(_value(expected, column, at)):
+            continue  # this value has no equal of the other type (a fractional motor value)
+        retyped += 1
+        assert _edges_agree(given, state)
+        assert _by_tuples(given, expected)
+    # node ids and experience counts are integral: each has an equal of the other type
+    assert retyped == 1 or column.startswith("motor")
     given = copy.deepcopy(expected)
     _edit(given, column, at, lambda v: True)
     assert _edges_agree(given, state) is _by_tuples(given, expected)

@@ -54,6 +54,7 @@ def test_plan_equals_library_plan(client: TestClient, teleport: dict, teleport_m
     # Effort is subtracted from activations (eq. 3 with effort), so an effort above the goal's
     # activation at the start cuts the start off: take a tenth of it, whatever the map learned.
     effort = 0.1 * plan(graph, start, goal, gamma=0.8).activation
+    assert effort > 0
     for constraints, body in [
         (None, {}),
         (
