@@ -23,7 +23,7 @@ node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   flags since the esti
 
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.
-scalars : float64[3]     [epsilon, mean input change, number of changes] (the last two
+scalars : float64[3]     [epsilon, median input change, number of changes] (the last two
                          for theta="auto" and stall > 0)
 prev : int64[2]          [previous winner (-1: none), n_steps]
 prev_x : (d,)            the previous input (needed by the trajectory mode)
@@ -157,9 +157,10 @@ def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
 
 
 #: Gain of the running median of the input change (theta="auto", stall): the n-th change
-#: moves log m by MEDIAN_RATE / n towards itself. Robbins-Monro converges to the median when
-#: MEDIAN_RATE times the density of log |dx| there exceeds 1/2; the change streams measured
-#: (x,y with noise, distance sensors) have densities of about 0.7 to 1.9 per unit of log.
+#: moves log m by MEDIAN_RATE / n towards itself. This Robbins-Monro recursion converges to
+#: the median for any gain > 0, and at the 1/sqrt(n) rate when 2 MEDIAN_RATE f > 1/2, f the
+#: density of log |dx| at the median; the change streams measured (x,y with noise, distance
+#: sensors) have f of about 0.7 to 1.9 per unit of log, so 2 * 0.5 * f >= 0.7.
 MEDIAN_RATE = 0.5
 
 #: cos 45 degrees: a failed motor counts against the out-edges whose motor vector points
@@ -216,7 +217,7 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     fraction of the way to the input (GNG step 6, the winner only). ``stall`` > 0 marks
     a step whose input changed by less than ``stall`` times the running median change,
     under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
-    steps are left out of the mean.
+    steps are left out of the median.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of

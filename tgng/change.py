@@ -193,7 +193,7 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     included), and the goal field is recomputed whenever the map gains a node or a
     traversable direction, or loses one: the closed loop of a robot that keeps its map
     up to date while it acts. Returns ``success``, ``steps`` and ``blocked`` (moves whose
-    reading changed by less than ``model.stall`` times the input's mean change).
+    reading changed by less than ``model.stall`` times the input's median change).
     """
     env = MazeEnv(maze, max_step=step_length)
     obs, _ = env.reset(options={"position": tuple(start)})

@@ -402,7 +402,7 @@ def _learn_with_progress(args: argparse.Namespace) -> tuple[Any, Any]:
     """
     from tgng.world import explore
 
-    options: dict[str, Any] = {"theta": args.theta}
+    options: dict[str, Any] = {} if args.theta is None else {"theta": args.theta}
     check_learner({"learner": options})
     traj = explore(args.explore, args.steps, sensor=args.sensor, seed=args.seed)
     model = TGNG(**options)
@@ -591,8 +591,8 @@ def add_render_parser(sub: Any) -> None:
                      help="exploration steps (default: 300000)")
     new.add_argument("--seed", type=integer(0), default=0, help="exploration seed (default: 0)")
     new.add_argument("--sensor", choices=SENSORS, default="xy", help="default: xy")
-    new.add_argument("--theta", type=theta, default=TGNG().theta,
-                     help=f"insertion threshold (default: {TGNG().theta})")
+    new.add_argument("--theta", type=theta, default=None,
+                     help=f"insertion threshold (default: the learner's, {TGNG().theta})")
     new.add_argument("--save-map", metavar="FILE", default=None,
                      help="also write the map as JSON (TGNGState.to_json())")
     q = p.add_argument_group("what to draw")

@@ -110,16 +110,21 @@ def training_case(case: Case, n_layouts: int, offset: int = 0) -> Case:
     return replace(case, layouts=tuple(training_layouts(n_layouts, offset=offset)))
 
 
+def case_learner(case: Case, learner: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The TGNG parameters a case learns with: ``learner`` on top of the case's own (and
+    those on top of the learner's defaults, with either sensor)."""
+    return {**case.learner, **(learner or {})}
+
+
 def run_case(case: Case, *, seeds: int = 10, jobs: int = 1,
              learner: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Learn and score every layout, step length and seed of ``case``; one row each.
 
-    ``learner`` overrides TGNG parameters on top of the case's (and those on top of the
-    learner's defaults, with either sensor).
+    ``learner`` overrides TGNG parameters on top of the case's (:func:`case_learner`).
     """
     from tgng.cli import run_seeds  # the CLI's runner (parallel seeds)
 
-    params = {**case.learner, **(learner or {})}
+    params = case_learner(case, learner)
     rows = []
     for layout in case.layouts:
         for step_length in case.step_lengths:
@@ -196,7 +201,7 @@ def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int =
             print(f"[robustness {split}] {name}: {len(case.layouts)} layouts x "
                   f"{len(case.step_lengths)} step lengths x {seeds} seeds", file=log, flush=True)
         rows = run_case(case, seeds=seeds, jobs=jobs, learner=learner)
-        params = TGNG(**{**case.learner, **(learner or {})}).get_params()  # every value used
+        params = TGNG(**case_learner(case, learner)).get_params()  # every value used
         out["cases"][name] = {"target": case.target, "learner": params,
                               "summary": summarize(rows), "rows": rows}
     return out

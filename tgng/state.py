@@ -38,8 +38,9 @@ MAX_NODES = 2**31 - 1
 MAX_VALUE = 1e150
 #: The learner parameters a stored state may lack, with the value it was learned with: each
 #: was added after states were first stored, or its default changed since, and a state that
-#: does not name it was learned without the mechanism (the paper's learner), whatever the
-#: learner's default is today. :meth:`TGNGState.learner_params` fills them in.
+#: does not name it was learned with the value of its time (for a mechanism added later:
+#: without it, the paper's learner), whatever the learner's default is today.
+#: :meth:`TGNGState.learner_params` fills them in.
 ABSENT_PARAMS: Mapping[str, Any] = {"theta": 0.4, "min_share": 0.0, "confidence": 0.0,
                                     "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0,
                                     "auto_factor": 0.8}
