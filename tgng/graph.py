@@ -76,7 +76,8 @@ def _best(n_nodes: int, src: np.ndarray, exp: np.ndarray) -> np.ndarray:
     r""":math:`\max_w exp_{uw}` of each direction's source ``u``."""
     best = np.zeros(n_nodes)
     np.maximum.at(best, src, exp)
-    return best[src]
+    out: np.ndarray = best[src]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
