@@ -460,8 +460,11 @@ class TGNG:
             self._adj_edge = bigger(self._adj_edge, n, axis=1, fill=-1)
             self._scratch(n)
 
-    #: Nodes from which the winner search uses the grid of tgng._grid rather than a scan.
-    _INDEX_MIN_NODES = 1024
+    #: Nodes from which the winner search uses the grid of tgng._grid rather than a scan (it
+    #: finds the scan's winner, ties included). On 1M-step teleporter maps the grid from 256
+    #: nodes learns 2.6-3.2 times as fast as from 1,024 (x,y: about 900 nodes, 1.30 -> 0.44 s;
+    #: distance sensors: about 950, 4.06 -> 0.97 s), the same state bit for bit.
+    _INDEX_MIN_NODES = 256
 
     def _build_index(self) -> None:
         """(Re)build the winner-search grid for the current nodes: cells of about one node
