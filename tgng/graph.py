@@ -158,13 +158,12 @@ class SensorimotorGraph:
                                                   min_share)
         kappa = None
         if confidence > 0:
-            if share is None and len(src):
-                share = exp / _best(len(nodes), src, exp)  # every kept exp is > 0
-            kept = share if share is not None else np.ones(len(src))
+            if share is None:  # every kept exp is > 0
+                share = exp / _best(len(nodes), src, exp)
             # kappa_uv = min(1, s_uv / s_0)^c, in (0, 1] since s_uv > 0 where exp_uv > 0;
             # bounded below by the least positive float, so that -log kappa stays finite
             # (min(s, s_0) / s_0 is min(1, s / s_0) without overflow for a tiny s_0)
-            capped = np.minimum(kept, confidence_share) / confidence_share
+            capped = np.minimum(share, confidence_share) / confidence_share
             kappa = np.maximum(capped ** confidence, np.finfo(np.float64).smallest_subnormal)
         indptr = np.zeros(len(nodes) + 1, dtype=np.int64)
         np.cumsum(np.bincount(src, minlength=len(nodes)), out=indptr[1:])

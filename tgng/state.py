@@ -476,11 +476,11 @@ def _flatten(value: Any, depth: int) -> tuple[list[Any], list[int]] | None:
         if len(lengths) > 1:
             return None
         dims.append(lengths.pop() if lengths else 0)
-        level = _concatenated(level)
+        level = concatenated(level)
     return level, dims
 
 
-def _concatenated(lists: list[list[Any]]) -> list[Any]:
+def concatenated(lists: list[list[Any]]) -> list[Any]:
     """The items of a list of lists, in order, in one new list: ``list.extend`` by each in
     turn, called from C (``operator.iconcat``), which copies each short list at once where
     ``list(chain.from_iterable(lists))`` takes its items one by one (40% of the time less for

@@ -9,9 +9,8 @@ import json
 import re
 from array import array
 from collections.abc import Iterator
-from functools import reduce
 from itertools import repeat
-from operator import iconcat, itemgetter
+from operator import itemgetter
 from typing import Any
 from xml.sax.saxutils import escape
 
@@ -23,7 +22,7 @@ from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
 from service.storage.store import interleave
 from tgng.exceptions import InvalidState
 from tgng.graph import SensorimotorGraph, directed_edges
-from tgng.state import MAX_VALUE, TGNGState
+from tgng.state import MAX_VALUE, TGNGState, concatenated
 
 FORMAT = "tgng-map"
 FORMAT_VERSION = 2  # 1: learner state without stable edge ids (still imported)
@@ -178,8 +177,7 @@ def _edges_agree(given: Any, state: TGNGState) -> bool:
         _column_equal(given_source, source)
         and _column_equal(given_target, target)
         and _column_equal(given_experience, experience)
-        # the lists' items in one list, each list copied at once by list.extend from C
-        and _column_equal(reduce(iconcat, motor, []), motors.ravel())
+        and _column_equal(concatenated(motor), motors.ravel())
     )
 
 
