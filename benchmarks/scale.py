@@ -62,12 +62,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from service.storage.export import FORMAT_VERSION, to_node_link  # noqa: E402
+from service.storage.export import FORMAT_VERSION, iter_node_link  # noqa: E402
 from tgng.learner import TGNG  # noqa: E402
 from tgng.world import Maze, explore  # noqa: E402
 
 HOST = "127.0.0.1"
 MAZE = "teleport"
+# The snapshot is the export's bytes (in the recipe: a snapshot written otherwise is not reused).
+EXPORT = "iter_node_link, orjson"
 
 
 def say(name: str, value: Any) -> None:
@@ -90,7 +92,8 @@ def snapshot(scale: float, steps: int, cache_dir: Path, rebuild: bool = False) -
     learner = TGNG(theta=0.4 * scale)
     # every learner parameter is in the recipe: a changed default must not reuse an old map
     params = json.dumps(learner.get_params(), sort_keys=True)
-    key = hashlib.sha256(f"{MAZE} {scale!r} {steps} {FORMAT_VERSION} {params}".encode()).hexdigest()
+    recipe = f"{MAZE} {scale!r} {steps} {FORMAT_VERSION} {params} {EXPORT}"
+    key = hashlib.sha256(recipe.encode()).hexdigest()
     path = cache_dir / f"scale-{scale:g}-{steps}-{key[:12]}.json"
     if path.exists() and not rebuild:
         say("map_cached", path)
@@ -98,8 +101,7 @@ def snapshot(scale: float, steps: int, cache_dir: Path, rebuild: bool = False) -
     t0 = time.perf_counter()
     tr = walk(scale, steps, seed=0)
     model = learner.partial_fit(tr.sensors, tr.motors, resets=tr.resets)
-    body = json.dumps(to_node_link("scale", model.get_state()), separators=(",", ":"),
-                      allow_nan=False).encode()
+    body = b"".join(iter_node_link("scale", model.get_state()))  # as GET .../snapshot sends it
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_bytes(body)
@@ -379,8 +381,10 @@ def measure(tree: Path, url: str, snap: bytes, scale: float, n_ingest: int,
         json_s = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            client.must("GET", f"/v1/maps/{map_id}/snapshot")
+            status, out = client.call("GET", f"/v1/maps/{map_id}/snapshot")  # not parsed here
             json_s.append(time.perf_counter() - t0)
+            if status != 200:
+                raise RuntimeError(f"JSON export: {status} {out[:300]!r}")
         fig("json_export_s", statistics.median(json_s), ".2f")
         for extra in made:
             client.must("DELETE", f"/v1/maps/{extra}", ok=(204,))

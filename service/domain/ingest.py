@@ -56,7 +56,7 @@ class ParsedStream:
 PAUSE_COLLECTOR_BYTES = 1 << 20
 
 
-def loads_strict(text: bytes | str) -> Any:
+def loads_strict(text: bytes | memoryview | str) -> Any:
     """Strict RFC 8259 JSON (orjson): NaN, Infinity and numbers beyond float64 are errors."""
     if len(text) < PAUSE_COLLECTOR_BYTES:
         return orjson.loads(text)

@@ -5,7 +5,6 @@ The JSON and GraphML exports are also written piece by piece (:func:`iter_node_l
 large map never builds its whole text, nor a Python object per node and edge, at once.
 """
 
-import json
 import re
 from array import array
 from collections.abc import Iterator
@@ -16,6 +15,7 @@ from xml.sax.saxutils import escape
 
 import networkx as nx
 import numpy as np
+import orjson
 
 from service.exceptions import DegreeTooLarge, InvalidSnapshot, NotTwoDimensional, TooManyNodes
 from service.storage.models import NAME_MAX_LENGTH, NAME_PATTERN
@@ -70,8 +70,24 @@ def check_degree(state: TGNGState, limit: int) -> None:
 
 def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, TGNGState]:
     """(name, validated learner state) from a JSON snapshot (format version 1 or 2), checked
-    whole: the node-link part must be exactly what the learner state gives, and no node may
-    have more than ``max_degree`` neighbours."""
+    whole: :func:`learner_state`, and the node-link edge list must be exactly what that state
+    gives."""
+    name, state = learner_state(data, max_nodes=max_nodes, max_degree=max_degree)
+    check_edge_list(data.get(EDGES_KEY), state)
+    return name, state
+
+
+def check_edge_list(given: Any, state: TGNGState) -> None:
+    """Raise :class:`InvalidSnapshot` unless ``given`` (a snapshot's parsed node-link edge
+    list) equals the one :func:`to_node_link` makes of ``state``."""
+    if not _edges_agree(given, state):
+        raise InvalidSnapshot(f"'{EDGES_KEY}' disagree with the learner state in graph.learner")
+
+
+def learner_state(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, TGNGState]:
+    """(name, validated learner state) from a JSON snapshot's ``graph`` and ``nodes`` (its
+    edge list is not read): the nodes must be the learner's, in order, and no node may have
+    more than ``max_degree`` neighbours."""
     if not isinstance(data, dict) or not isinstance(data.get("graph"), dict):
         raise InvalidSnapshot("a snapshot is node-link JSON with a 'graph' object")
     g = data["graph"]
@@ -114,8 +130,6 @@ def from_node_link(data: Any, *, max_nodes: int, max_degree: int) -> tuple[str, 
             f"graph.learner: previous_input holds a value beyond {MAX_VALUE:g} in magnitude"
         )
     check_degree(state, max_degree)
-    if not _edges_agree(data.get(EDGES_KEY), state):
-        raise InvalidSnapshot(f"'{EDGES_KEY}' disagree with the learner state in graph.learner")
     return name, state
 
 
@@ -183,65 +197,106 @@ def _edges_agree(given: Any, state: TGNGState) -> bool:
 
 #: Rows (nodes or edges) serialised per piece of a streamed export.
 BATCH_ROWS = 2048
-# Compact, and NaN refused as json.dumps(allow_nan=False) does: .encode() is the C encoder.
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
+#: How :func:`iter_node_link` writes the last member of the snapshot, before its edge list.
+EDGES_MEMBER = b',"edges":'
+# An edge of the node-link list, around its four values (the key order of networkx's data).
+_EDGE_PARTS = (b'{"motor":[', b'],"experience":', b',"source":', b',"target":', b"}")
 
 
-def _json_rows(batches: Iterator[list[Any]]) -> Iterator[str]:
-    """A JSON array written from batches of its items."""
-    yield "["
+def dumps(value: Any) -> bytes:
+    """Compact JSON as orjson writes it (floats exact, in their shortest round-trip form; numpy
+    arrays as lists) of a value with no NaN or infinity (orjson would write null)."""
+    return orjson.dumps(value, option=_NUMPY)
+
+
+def _finite(array: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """``array``, C-contiguous; a ValueError if it holds NaN or an infinity (which orjson would
+    write as null, as json.dumps(allow_nan=False) refuses to)."""
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise ValueError("a snapshot holds only finite numbers")
+    return np.ascontiguousarray(array)
+
+
+def _texts(array: np.ndarray[Any, Any]) -> list[bytes]:
+    """The JSON text of each item of a 1-D array, or of each row of a 2-D one without its
+    brackets, as :func:`_dumps` writes them: numbers hold no bracket or comma, so splitting the
+    array's text at its separators cuts it exactly between items."""
+    if not len(array):
+        return []
+    text = dumps(_finite(array))
+    return text[2:-2].split(b"],[") if array.ndim == 2 else text[1:-1].split(b",")
+
+
+def _objects(parts: tuple[bytes, ...], columns: list[list[bytes]]) -> bytes:
+    """JSON objects, one per row of ``columns`` (texts of values), each ``parts[0]``, the row's
+    first value, ``parts[1]``, ... ``parts[-1]``, joined by commas."""
+    n = len(columns[0])
+    pieces: list[bytes] = [b""] * (2 * len(parts) - 1) * n
+    width = 2 * len(parts) - 1
+    for k, part in enumerate(parts):
+        pieces[2 * k :: width] = [part + b"," if k == len(parts) - 1 else part] * n
+        if k < len(columns):
+            pieces[2 * k + 1 :: width] = columns[k]
+    return b"".join(pieces)[:-1]
+
+
+def _array_pieces(rows: Iterator[bytes]) -> Iterator[bytes]:
+    """A JSON array written from pieces of its items (each a comma-separated run)."""
+    yield b"["
     first = True
-    for batch in batches:
-        if batch:
-            yield ("" if first else ",") + _JSON.encode(batch)[1:-1]
+    for piece in rows:
+        if piece:
+            yield piece if first else b"," + piece
             first = False
-    yield "]"
+    yield b"]"
 
 
-def _array_rows(array: np.ndarray[Any, Any]) -> Iterator[list[Any]]:
-    """An array's rows as JSON values, a batch at a time."""
+def _array_batches(array: np.ndarray[Any, Any]) -> Iterator[bytes]:
+    """The items of an array as JSON, a batch of rows at a time."""
     for lo in range(0, len(array), BATCH_ROWS):
-        yield array[lo : lo + BATCH_ROWS].tolist()
+        yield dumps(_finite(array[lo : lo + BATCH_ROWS]))[1:-1]
+
+
+def iter_edge_list(state: TGNGState) -> Iterator[bytes]:
+    """The node-link edge list of ``state`` (:func:`to_node_link`'s ``"edges"``) as JSON, in
+    pieces of at most :data:`BATCH_ROWS` edges: what an export writes after
+    :data:`EDGES_MEMBER`, and what an import compares its own export's edge list with."""
+    source, target, experience, motor = _out_edges(state)
+
+    def batches() -> Iterator[bytes]:
+        for lo in range(0, len(source), BATCH_ROWS):
+            hi = lo + BATCH_ROWS
+            columns = [motor[lo:hi], experience[lo:hi], source[lo:hi], target[lo:hi]]
+            yield _objects(_EDGE_PARTS, [_texts(c) for c in columns])
+
+    return _array_pieces(batches())
 
 
 def iter_node_link(name: str, state: TGNGState) -> Iterator[bytes]:
     """:func:`to_node_link` as compact JSON (floats exact, no NaN), byte for byte what
-    ``json.dumps(to_node_link(name, state), separators=(",", ":"), allow_nan=False)`` gives,
-    in pieces of at most :data:`BATCH_ROWS` rows."""
-    sg = SensorimotorGraph.from_state(state)
+    ``orjson.dumps(to_node_link(name, state))`` gives, in pieces of at most
+    :data:`BATCH_ROWS` rows; the edge list, last, is :func:`iter_edge_list`."""
     scalars = state.scalars()
     outside = {key: scalars.pop(key) for key in _OUTSIDE_LEARNER if key in scalars}
     graph = _graph_header(name, outside)
-    head = _JSON.encode({"directed": True, "multigraph": False, "graph": graph})
-    yield (head[:-2] + ',"learner":' + _JSON.encode(scalars)[:-1]).encode()
+    head = dumps({"directed": True, "multigraph": False, "graph": graph})
+    yield head[:-2] + b',"learner":' + dumps(scalars)[:-1]
     for field in (*state.NODE_FIELDS, *state.EDGE_FIELDS):
         if field not in _OUTSIDE_LEARNER:
-            yield f",{_JSON.encode(field)}:".encode()
-            yield from (text.encode() for text in _json_rows(_array_rows(getattr(state, field))))
+            yield b"," + dumps(field) + b":"
+            yield from _array_pieces(_array_batches(getattr(state, field)))
     yield b'}},"nodes":'
 
-    def nodes() -> Iterator[list[Any]]:
-        for lo in range(0, sg.n_nodes, BATCH_ROWS):
-            rows = sg.nodes[lo : lo + BATCH_ROWS].tolist()
-            yield [{"prototype": w, "id": lo + i} for i, w in enumerate(rows)]
+    def nodes() -> Iterator[bytes]:
+        for lo in range(0, state.n_nodes, BATCH_ROWS):
+            rows = state.nodes[lo : lo + BATCH_ROWS]
+            ids = np.arange(lo, lo + len(rows))
+            yield _objects((b'{"prototype":[', b'],"id":', b"}"), [_texts(rows), _texts(ids)])
 
-    def edges() -> Iterator[list[Any]]:
-        for lo in range(0, len(sg.sources), BATCH_ROWS):
-            hi = lo + BATCH_ROWS
-            yield [
-                {"motor": mv, "experience": ex, "source": s, "target": t}
-                for s, t, mv, ex in zip(
-                    sg.sources[lo:hi].tolist(),
-                    sg.indices[lo:hi].tolist(),
-                    sg.motor[lo:hi].tolist(),
-                    sg.experience[lo:hi].tolist(),
-                    strict=True,
-                )
-            ]
-
-    yield from (text.encode() for text in _json_rows(nodes()))
-    yield b',"edges":'
-    yield from (text.encode() for text in _json_rows(edges()))
+    yield from _array_pieces(nodes())
+    yield EDGES_MEMBER
+    yield from iter_edge_list(state)
     yield b"}"
 
 

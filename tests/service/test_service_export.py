@@ -18,6 +18,7 @@ from service.storage.export import (
     _out_edges,
     _reprs,
     from_node_link,
+    iter_node_link,
     to_node_link,
 )
 from tgng.graph import SensorimotorGraph
@@ -263,3 +264,37 @@ def test_graphml_floats_are_each_values_repr_bit_for_bit() -> None:
     array = np.array(values)
     assert _reprs(array) == list(map(repr, values))
     assert _reprs(np.stack([array, array], axis=1)[:, 1]) == list(map(repr, values))
+
+
+@pytest.mark.parametrize("field", ["nodes", "motors", "age", "experience"])
+def test_the_json_export_refuses_a_number_it_cannot_write(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]], field: str
+) -> None:
+    """orjson writes NaN and infinities as null; the export refuses them (as json.dumps with
+    allow_nan=False did) rather than write a snapshot that reads back otherwise."""
+    state, _ = snapshot
+    bad = getattr(state, field).copy()
+    bad.flat[-1] = np.nan if field != "age" else np.inf
+    broken = dataclasses.replace(state, **{field: bad})  # not validated: no state holds it
+    with pytest.raises(ValueError, match="finite"):
+        b"".join(iter_node_link("m", broken))
+
+
+def test_the_json_export_writes_numbers_that_read_back_bit_for_bit(
+    snapshot: tuple[TGNGState, list[dict[str, Any]]],
+) -> None:
+    """The shortest round-trip form orjson writes (0.00001 where repr says 1e-05) parses back
+    to the same float64 bits, in the prototypes, the learner's arrays and the edge list."""
+    values = [0.0, -0.0, 1.0, 0.1, 1e-05, 1.234e-05, -1e16, 5e-324, 1e150, -9.999999999999999e149,
+              123456789.123456789, 2.0**-1074, 1e22, 9007199254740993.0]
+    state, _ = snapshot
+    nodes = state.nodes.copy()
+    nodes.flat[: len(values)] = values
+    motors = state.motors.copy()
+    motors.flat[: len(values)] = values
+    tweaked = dataclasses.replace(state, nodes=nodes, motors=motors)
+    data = orjson.loads(b"".join(iter_node_link("m", tweaked)))
+    _, back = from_node_link(data, max_nodes=10**6, max_degree=10**6)
+    for name in ("nodes", "motors", "experience", "age"):
+        got, want = getattr(back, name), getattr(tweaked, name)
+        assert got.view(np.int64).tolist() == want.view(np.int64).tolist(), name

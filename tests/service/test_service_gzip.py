@@ -13,6 +13,7 @@ import anyio
 import httpx
 import networkx as nx
 import numpy as np
+import orjson
 import pytest
 from fastapi.testclient import TestClient
 from starlette.types import Message, Receive, Scope, Send
@@ -265,7 +266,7 @@ def test_the_streamed_exports_are_the_documents_byte_for_byte(
         state = model.get_state()
         for name in ["m", 'x<&>"\'é\U0001f600 z']:
             streamed = list(export.iter_node_link(name, state))
-            assert b"".join(streamed) == _dumps(export.to_node_link(name, state))
+            assert b"".join(streamed) == orjson.dumps(export.to_node_link(name, state))
             pieces = list(export.iter_graphml(name, state))
             assert b"".join(pieces) == _networkx_graphml(name, state)
             if state.n_nodes > rows:  # several pieces, none of them the whole

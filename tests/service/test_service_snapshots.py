@@ -4,6 +4,7 @@ import gc
 import io
 import json
 import weakref
+from typing import Any
 
 import networkx as nx
 import pytest
@@ -63,40 +64,117 @@ def test_round_trip_and_continued_learning(client: TestClient, learned: tuple[in
     assert json.loads(after) == library_snapshot("snap", stream, 100, theta=0.3)
 
 
-def test_import_keeps_the_collector_paused_until_the_parsed_snapshot_is_freed(
-    client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The parsed document is freed before the collector resumes (whose first collection would
-    otherwise walk all of it), on success and on a refused snapshot alike."""
-    from service.api.routes import snapshots
-    from service.domain.ingest import load_json
+def _watch_parses(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, Any]]:
+    """Record each parse of the import (of the whole body, ``load_json``; of a part of it,
+    ``loads_strict``) with whether the collector ran, and each parsed document's end the
+    same way."""
+    from service.domain import snapshots
+    from service.domain.ingest import load_json, loads_strict
 
     class Document(dict):  # a dict that can be watched for its end
         pass
 
-    seen: list[tuple[str, bool]] = []
+    class Items(list):  # a list that can be (an edge list parsed on its own)
+        pass
 
-    def watched(body: bytes, what: str) -> Document:
-        doc = Document(load_json(body, what))
-        seen.append(("parsed", gc.isenabled()))
-        weakref.finalize(doc, lambda: seen.append(("freed", gc.isenabled())))
-        return doc
+    seen: list[tuple[str, Any]] = []
 
-    monkeypatch.setattr(snapshots, "load_json", watched)
+    def watched(parse: Any, name: str) -> Any:
+        def run(body: bytes, *what: str) -> Any:
+            value = parse(body, *what)
+            doc = Items(value) if isinstance(value, list) else Document(value)
+            seen.append((name, gc.isenabled()))
+            weakref.finalize(doc, lambda: seen.append(("freed", gc.isenabled())))
+            return doc
+
+        return run
+
+    monkeypatch.setattr(snapshots, "load_json", watched(load_json, "whole"))
+    monkeypatch.setattr(snapshots, "loads_strict", watched(loads_strict, "part"))
+    return seen
+
+
+def test_import_keeps_the_collector_paused_until_the_parsed_snapshot_is_freed(
+    client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The parsed document is freed before the collector resumes (whose first collection would
+    otherwise walk all of it), on success and on a refused snapshot alike; the service's own
+    export is read without parsing its edge list, another writer's JSON whole."""
+    seen = _watch_parses(monkeypatch)
     map_id, _ = learned
     snap = client.get(f"/v1/maps/{map_id}/snapshot").content
     assert gc.isenabled()
     r = client.post("/v1/maps/import", content=snap, headers=JSON)
     assert r.status_code == 201, r.text
-    assert seen == [("parsed", False), ("freed", False)]
+    assert seen == [("part", False), ("freed", False)]
     assert gc.isenabled()
     seen.clear()
     bad = json.loads(snap)
     bad["edges"][0]["experience"] += 1.0
     r = client.post("/v1/maps/import", content=json.dumps(bad), headers=JSON)
     assert_problem(r, 422, "invalid_snapshot")
-    assert seen == [("parsed", False), ("freed", False)]
+    assert seen == [("whole", False), ("freed", False)]
     assert gc.isenabled()
+
+
+def test_an_import_reads_another_writers_json_as_its_own(
+    client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same document written with other spacing, or with the edges' keys in another
+    order, makes the same map; of the own export's bytes only the part before the edge list
+    is parsed, of another compact document its edge list too, of a spaced one the whole."""
+    map_id, _ = learned
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    data = json.loads(snap)
+    shuffled = dict(data, edges=[dict(reversed(list(e.items()))) for e in data["edges"]])
+    seen = _watch_parses(monkeypatch)
+    compact = json.dumps(shuffled, separators=(",", ":")).encode()
+    for body, parses in [(snap, ["part"]), (json.dumps(data).encode(), ["whole"]),
+                         (compact, ["part", "part"])]:
+        seen.clear()
+        r = client.post("/v1/maps/import", content=body, headers=JSON)
+        assert r.status_code == 201, r.text
+        assert [name for name, _ in seen if name != "freed"] == parses
+        assert client.get(f"/v1/maps/{r.json()['id']}/snapshot").content == snap
+
+
+@pytest.mark.parametrize("edit", ["number", "edge", "tail", "member"])
+def test_an_edited_own_export_is_read_whole_and_refused(
+    client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch, edit: str
+) -> None:
+    """Bytes of the service's own export changed in its edge list (a digit of a motor, an
+    edge dropped) are not the list the state gives: the list is parsed and refused as the
+    whole body is. After something after the list, or with the list's member renamed, the
+    body is parsed whole (accepted, and refused)."""
+    from service.storage.export import EDGES_MEMBER
+
+    map_id, _ = learned
+    snap = client.get(f"/v1/maps/{map_id}/snapshot").content
+    cut = snap.rfind(EDGES_MEMBER) + len(EDGES_MEMBER)
+    head, edges = snap[:cut], snap[cut:-1]
+    if edit == "number":  # the first motor's last digit, one more (mod 10)
+        at = edges.index(b"]")
+        digit = int(edges[at - 1 : at]) if edges[at - 1 : at].isdigit() else 0
+        body = head + edges[: at - 1] + str((digit + 1) % 10).encode() + edges[at:] + b"}"
+        code = 422
+    elif edit == "edge":  # the first edge left out
+        body = head + b"[" + edges[edges.index(b"},{") + 3 - 1 :] + b"}"
+        code = 422
+    elif edit == "tail":  # a member after the edge list: JSON, but not the export's
+        body = snap[:-1] + b',"extra":1}'
+        code = 201
+    else:  # the edge list under another key: no node-link edges at all
+        body = snap[: cut - len(EDGES_MEMBER)] + b',"edgez":' + edges + b"}"
+        code = 422
+    seen = _watch_parses(monkeypatch)
+    r = client.post("/v1/maps/import", content=body, headers=JSON)
+    parses = {"number": ["part", "part"], "edge": ["part", "part"], "tail": ["part", "whole"],
+              "member": ["whole"]}  # "member": no edge list's member to cut at
+    assert [name for name, _ in seen if name != "freed"] == parses[edit]
+    if code == 201:
+        assert r.status_code == 201, r.text
+    else:
+        assert_problem(r, code, "invalid_snapshot")
 
 
 def test_empty_map_round_trip(client: TestClient) -> None:

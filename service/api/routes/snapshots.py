@@ -1,11 +1,10 @@
 """Whole-map snapshots: export in three formats, and import of the exact JSON form."""
 
-import json
 import traceback
 import zlib
 from collections.abc import Iterable, Iterator
 from enum import StrEnum
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import JSONResponse, StreamingResponse
@@ -14,9 +13,9 @@ from starlette.concurrency import run_in_threadpool
 from service.api.bodies import require_json
 from service.api.deps import MapId, SessionmakerDep, SettingsDep
 from service.api.routes.maps import to_public
-from service.domain.ingest import load_json
 from service.domain.params import TGNGParams
 from service.domain.schemas import MapPublic
+from service.domain.snapshots import parse_snapshot
 from service.exceptions import InvalidSnapshot
 from service.storage import collector, export, store
 from service.storage.db import write_session
@@ -37,11 +36,6 @@ _MEDIA = {
     SnapshotFormat.graphml: "application/graphml+xml",
     SnapshotFormat.geojson: "application/geo+json",
 }
-
-
-def _dumps(data: Any) -> bytes:
-    """Compact JSON whose floats round-trip exactly."""
-    return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
 
 
 # zlib level 1: a third of level 6's CPU for a snapshot, and most of its saving on JSON and
@@ -114,7 +108,7 @@ def read_snapshot(
     if format is SnapshotFormat.graphml:
         pieces = export.iter_graphml(row.name, state)
     elif format is SnapshotFormat.geojson:
-        pieces = [_dumps(export.to_geojson(row.name, state))]
+        pieces = [export.dumps(export.to_geojson(row.name, state))]
     else:
         pieces = export.iter_node_link(row.name, state)
     if accepts_gzip(accept_encoding):
@@ -162,32 +156,28 @@ async def import_map(
     require_json(request, "the snapshot")
     body = await request.body()
 
-    def create(data: Any) -> MapPublic:
-        name, state = export.from_node_link(
-            data, max_nodes=settings.max_nodes_import, max_degree=settings.max_degree_import
-        )
-        try:  # the parameters as the API takes them (strict types, no unknown names)
-            TGNGParams.model_validate(state.params)
-        except ValueError as exc:
-            raise InvalidSnapshot(str(exc)) from exc
-        with write_session(factory) as session:
-            row = store.create_map(session, name=name, state=state)
-            session.commit()
-            return to_public(row)
-
     def parse_and_create() -> MapPublic:
         # The collector stays paused from the parse until the parsed snapshot is freed: its
         # millions of lists and dicts were made with it paused, so the first collection after
         # a resume would walk them all (0.2 s for a 95 MB snapshot) and find nothing to free.
         with collector.paused:
-            data = load_json(body, "the snapshot")
             try:
-                return create(data)
+                name, state = parse_snapshot(
+                    body,
+                    max_nodes=settings.max_nodes_import,
+                    max_degree=settings.max_degree_import,
+                )
+                try:  # the parameters as the API takes them (strict types, no unknown names)
+                    TGNGParams.model_validate(state.params)
+                except ValueError as exc:
+                    raise InvalidSnapshot(str(exc)) from exc
+                with write_session(factory) as session:
+                    row = store.create_map(session, name=name, state=state)
+                    session.commit()
+                    return to_public(row)
             except Exception as exc:
-                _drop_locals(exc)  # a refused snapshot's frames hold the document too
+                _drop_locals(exc)  # a refused snapshot's frames hold the parsed document
                 raise
-            finally:
-                del data  # freed here, before the collector resumes
 
     public = await run_in_threadpool(parse_and_create)
     return JSONResponse(
