@@ -220,7 +220,7 @@ def _finite(array: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
 
 def _texts(array: np.ndarray[Any, Any]) -> list[bytes]:
     """The JSON text of each item of a 1-D array, or of each row of a 2-D one without its
-    brackets, as :func:`_dumps` writes them: numbers hold no bracket or comma, so splitting the
+    brackets, as :func:`dumps` writes them: numbers hold no bracket or comma, so splitting the
     array's text at its separators cuts it exactly between items."""
     if not len(array):
         return []
@@ -231,9 +231,8 @@ def _texts(array: np.ndarray[Any, Any]) -> list[bytes]:
 def _objects(parts: tuple[bytes, ...], columns: list[list[bytes]]) -> bytes:
     """JSON objects, one per row of ``columns`` (texts of values), each ``parts[0]``, the row's
     first value, ``parts[1]``, ... ``parts[-1]``, joined by commas."""
-    n = len(columns[0])
-    pieces: list[bytes] = [b""] * (2 * len(parts) - 1) * n
-    width = 2 * len(parts) - 1
+    n, width = len(columns[0]), 2 * len(parts) - 1  # a row: its parts and values, alternating
+    pieces: list[bytes] = [b""] * width * n
     for k, part in enumerate(parts):
         pieces[2 * k :: width] = [part + b"," if k == len(parts) - 1 else part] * n
         if k < len(columns):
