@@ -227,6 +227,9 @@ def test_auto_theta_is_the_same_at_any_step_length_in_steps():
         ({"max_age": 0}, "max_age must be"),
         ({"stall": -0.1}, "stall must be in"),
         ({"stall": float("nan")}, "stall must be in"),
+        ({"neighbour_ageing": -0.5}, "neighbour_ageing must be in"),
+        ({"neighbour_ageing": 1.5}, "neighbour_ageing must be in"),
+        ({"neighbour_ageing": float("nan")}, "neighbour_ageing must be in"),
         ({"confidence": -1.0}, "confidence must be in"),
         ({"confidence": float("nan")}, "confidence must be in"),
         ({"confidence": 101.0}, "confidence must be in"),
@@ -401,6 +404,74 @@ def test_stall_forgets_the_out_edges_a_failed_move_contradicts():
     # the planner no longer goes 1 -> 2
     g = model.graph()
     assert (1, 2) not in set(zip(g.sources.tolist(), g.indices.tolist(), strict=True))
+
+
+def _chain(nu: float, max_age: int | None, rows: list[float]) -> TGNG:
+    """Nodes A, B, C at 0, 1, 2 (1-D, inserted in that order: edges A-B and B-C), then the
+    readings ``rows`` from a fresh episode (the first of them a reset)."""
+    X = np.array([[0.0], [1.0], [2.0], *[[r] for r in rows]])
+    M = np.ones((len(X), 1))
+    R = np.zeros(len(X), dtype=bool)
+    R[3] = True
+    params = {"theta": 0.5, "delta": 1.0, "adapt": 0.0, "max_age": max_age}
+    return TGNG(**params, neighbour_ageing=nu).partial_fit(X, M, R)
+
+
+def _age_of(model: TGNG, u: int, v: int) -> float | None:
+    for (a, b), age in zip(model.edges_.tolist(), model.age_.tolist(), strict=True):
+        if {a, b} == {u, v}:
+            return age
+    return None
+
+
+@pytest.mark.parametrize("nu", [0.0, 0.25, 1.0])
+def test_neighbour_ageing_ages_the_edges_of_the_winners_neighbours(nu):
+    # The robot stays at A for five steps after the reset row: A wins each, so A-B ages by
+    # one a step (GNG step 4); B is A's neighbour, so B's other edge, B-C, ages by nu a step.
+    # (A-B starts at nu: C won the step it was inserted, and B, its neighbour, has A-B.)
+    model = _chain(nu, None, [0.0] * 6)
+    assert model.n_nodes_ == 3
+    assert _age_of(model, 0, 1) == 5.0 + nu
+    assert _age_of(model, 1, 2) == 5 * nu
+
+
+@pytest.mark.parametrize(("nu", "alive", "gone"), [(1.0, 5, 6), (0.0, 10, 11)])
+def test_neighbour_ageing_removes_an_edge_the_traffic_next_to_it_never_takes(nu, alive, gone):
+    # After the reset row at A the robot goes B, A, B, A, ...: A-B is learned every step, B-C
+    # never. B's wins age B-C by one; with nu, A's wins age it by nu as well (B is A's
+    # neighbour). max_age 5: B-C is gone after 6 steps with nu = 1, after 11 with nu = 0
+    # (six wins of B), and A-B stays.
+    for steps, present in ((alive, True), (gone, False)):
+        model = _chain(nu, 5, ([0.0] + [1.0, 0.0] * 6)[:steps + 1])
+        assert (_age_of(model, 1, 2) is not None) == present
+        assert _age_of(model, 0, 1) == 0.0
+
+
+def test_neighbour_ageing_continues_exactly_from_a_stored_state():
+    # no new learned state: the parameter is stored with the state, and a state stored
+    # before it existed learned without it (ABSENT_PARAMS)
+    traj = explore("teleport", 4_000, seed=3)
+    whole = TGNG(neighbour_ageing=0.5).partial_fit(traj.sensors, traj.motors, traj.resets)
+    part = TGNG(neighbour_ageing=0.5).partial_fit(traj.sensors[:2_000], traj.motors[:2_000],
+                                                  traj.resets[:2_000])
+    state = part.get_state()
+    assert state.learner_params()["neighbour_ageing"] == 0.5
+    again = TGNG.from_state(state).partial_fit(traj.sensors[2_000:], traj.motors[2_000:],
+                                               traj.resets[2_000:])
+    assert again.age_.tolist() == whole.age_.tolist()
+    assert again.edges_.tolist() == whole.edges_.tolist()
+    params = {k: v for k, v in state.params.items() if k != "neighbour_ageing"}
+    assert replace(state, params=params).learner_params()["neighbour_ageing"] == 0.0
+
+
+def test_neighbour_ageing_off_is_the_paper_learner():
+    traj = explore("teleport", 3_000, seed=2)
+    a = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets)
+    b = TGNG(neighbour_ageing=0.0).partial_fit(traj.sensors, traj.motors, traj.resets)
+    c = TGNG(neighbour_ageing=0.5).partial_fit(traj.sensors, traj.motors, traj.resets)
+    assert a.age_.tolist() == b.age_.tolist() and a.edges_.tolist() == b.edges_.tolist()
+    assert c.n_nodes_ == a.n_nodes_  # ageing moves no node and inserts none
+    assert c.age_.sum() > a.age_.sum()
 
 
 def test_stall_needs_a_motor_and_a_known_change():

@@ -143,10 +143,13 @@ def _remove_edge(ends, exp, edge_dirty, adj, adj_edge, degree, e):
 
 
 @numba.njit(cache=True)
-def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age):
-    """GNG steps 4 and 8: age the winner's edges; remove those older than max_age."""
+def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age, amount=1.0,
+               skip=-1):
+    """GNG steps 4 and 8: age node s1's edges by ``amount`` (but its edge to ``skip``);
+    remove those older than max_age."""
     for k in range(degree[s1]):
-        age[adj_edge[s1, k]] += 1.0
+        if adj[s1, k] != skip:
+            age[adj_edge[s1, k]] += amount
     k = 0
     while k < degree[s1]:
         e = adj_edge[s1, k]
@@ -202,7 +205,7 @@ def _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, u, motor):
 
 @numba.njit(cache=True)
 def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
-          age_transitions, adapt, stall,
+          age_transitions, adapt, stall, neighbour_ageing,
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
           node_dirty, edge_dirty, cand, delta_d,
           index_min, h, gnext, gcell, hkeys, hhead, gint):
@@ -213,7 +216,9 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     between consecutive readings (theta="auto"; steps without change are left out).
     Edges older than ``max_age`` are removed (inf: never); an edge ages by one each
     step its node wins, or with ``age_transitions`` only on the steps where the winner
-    changes. ``adapt`` > 0 moves the winner's prototype that
+    changes; with ``neighbour_ageing`` > 0 the edges of the winner's neighbours age by
+    that much on the same steps (not their edges to the winner). ``adapt`` > 0 moves the
+    winner's prototype that
     fraction of the way to the input (GNG step 6, the winner only). ``stall`` > 0 marks
     a step whose input changed by less than ``stall`` times the running median change,
     under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
@@ -318,6 +323,25 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         if not reset and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
             node_dirty[s1] |= AGED  # every edge of s1 changed: one flag, not one per edge
+            if neighbour_ageing > 0.0:
+                # Neighbour ageing: the robot is next to each of the winner's neighbours u
+                # and took none of their edges, so those age too, by nu = neighbour_ageing
+                # (u's edge to the winner has aged once already, above; an edge between two
+                # neighbours ages by nu for each):  age_e <- age_e + nu  for every edge
+                # e = (u, v) of every neighbour u of s1, v != s1. An edge then ages with
+                # the traffic around its ends, not only with their own wins: a node whose
+                # cell a new wall cut down to a sliver seldom wins (3 to 17 times in the
+                # 20,000 steps after the change, teleport seed 0), so its edges through the
+                # wall, aged only on those wins, outlive the change; the nodes next to it, on
+                # either side of the wall, win all the time.
+                nn = degree[s1]
+                for k in range(nn):
+                    cand[k] = adj[s1, k]  # ageing u may remove u's edges, never s1's
+                for k in range(nn):
+                    nb = cand[k]
+                    _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, nb, max_age,
+                               neighbour_ageing, s1)
+                    node_dirty[nb] |= AGED
         if blocked and s2 >= 0:
             _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, s2, M[t])
         if not reset and s1 != s2 and not blocked:  # a failed move teaches no edge

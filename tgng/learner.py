@@ -107,6 +107,27 @@ class TGNG:
         world no longer lets the robot through, and a later traversal relearns the edge
         from scratch. A failed move teaches no edge. 0 turns this off (the paper's edges
         only grow, and are forgotten only by ageing).
+    neighbour_ageing : float, default 0.0
+        :math:`\nu`, neighbour ageing, for a world that changes: on each step that ages
+        the winner's edges (GNG step 4), the edges of each of the winner's neighbours
+        age too, by :math:`\nu` (their edges to the winner excepted, which age by one as
+        the winner's; an edge between two of the winner's neighbours ages by
+        :math:`\nu` for each). Why: the robot is next to those nodes and took none of
+        their edges. With GNG's ageing alone an edge ages only when one of its own ends
+        wins, so an edge through a wall that has appeared, between nodes whose cells the
+        wall cut down to slivers, outlives the change by more than 20,000 steps (such
+        nodes win 3 to 17 times in 20,000 steps, measured); the nodes next to them, on either
+        side of the wall, win all the time. A real edge is traversed again before it
+        ages out, and one that is removed is learned afresh at its next traversal; but an
+        edge seldom traversed for the traffic around it is lost more often: on the
+        training layouts
+        :math:`\nu` = .5 re-routes after a closed corridor (70.0 of 72 pairs after
+        20,000 steps against 50.5) but loses 17 pairs of 72 at x,y noise
+        :math:`\sigma` = .3 and 22 with distance sensors at :math:`\sigma` = 3 after
+        1M steps (already :math:`\nu` = .02 loses 9 at x,y :math:`\sigma` = .3, as
+        ``max_age=40`` does: noisy maps need the edges' full memory;
+        docs/robustness.md, section 7), hence off by default. 0 turns this off (the
+        paper: only the winner's edges age).
 
     Attributes
     ----------
@@ -204,6 +225,7 @@ class TGNG:
         confidence_share: float = 0.7,
         adapt: float = 0.05,
         stall: float = 0.0,
+        neighbour_ageing: float = 0.0,
     ) -> None:
         self.theta = theta
         self.delta = delta
@@ -217,6 +239,7 @@ class TGNG:
         self.confidence_share = confidence_share
         self.adapt = adapt
         self.stall = stall
+        self.neighbour_ageing = neighbour_ageing
 
     # ---------------------------------------------------------------- params
     @classmethod
@@ -283,6 +306,8 @@ class TGNG:
             raise bad(f"confidence_share must be in (0, 1], got {self.confidence_share!r}")
         if not (is_real(self.stall) and 0 <= self.stall <= 1):
             raise bad(f"stall must be in [0, 1], got {self.stall!r}")
+        if not (is_real(self.neighbour_ageing) and 0 <= self.neighbour_ageing <= 1):
+            raise bad(f"neighbour_ageing must be in [0, 1], got {self.neighbour_ageing!r}")
 
     # --------------------------------------------------------------- learning
     def fit(self, sensors: ArrayLike, motors: ArrayLike | None,
@@ -380,7 +405,7 @@ class TGNG:
             done, code = _k.learn(
                 X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
                 self.association == "trajectory", max_age, self.ageing == "transitions",
-                float(self.adapt), float(self.stall),
+                float(self.adapt), float(self.stall), float(self.neighbour_ageing),
                 self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,
                 self._exp, self._mv, self._age, self._counts, self._scalars, self._prev,
                 self._prev_x, self._node_dirty, self._edge_dirty, self._cand, self._delta_d,

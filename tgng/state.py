@@ -43,7 +43,7 @@ MAX_VALUE = 1e150
 #: :meth:`TGNGState.learner_params` fills them in.
 ABSENT_PARAMS: Mapping[str, Any] = {"theta": 0.4, "min_share": 0.0, "confidence": 0.0,
                                     "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0,
-                                    "auto_factor": 0.8}
+                                    "auto_factor": 0.8, "neighbour_ageing": 0.0}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
