@@ -35,6 +35,9 @@ from tgng.state import TGNGState
 LONG = os.environ.get("TGNG_LONG_TESTS", "") not in ("", "0")
 SHORT_KILLS, LONG_KILLS = 2, 20
 BATCH = 2_000  # observations per ingest request
+# Batches prepared per kill: more than a fast machine acknowledges within the longest delay
+# before a kill (0.5 s); with 30, a long run at 9b4ba80 had them all acknowledged first.
+PREPARED = 100
 PARAMS = {"theta": 0.4}
 NAME = "crash"
 
@@ -165,7 +168,7 @@ class Reference:
 def test_sigkill_mid_ingest_loses_nothing_acknowledged(server: Server, backend: str) -> None:
     kills = LONG_KILLS if LONG else SHORT_KILLS
     rng = random.Random(9)
-    stream = exploration(BATCH * 40 * kills, seed=9)
+    stream = exploration(BATCH * PREPARED * kills, seed=9)
     reference = Reference(stream)
     done = 0  # rows the map holds, as far as the client knows
     outcomes = {"in flight, committed": 0, "in flight, absent": 0, "between requests": 0}
@@ -177,8 +180,8 @@ def test_sigkill_mid_ingest_loses_nothing_acknowledged(server: Server, backend: 
     for _ in range(kills):
         # Bodies made before streaming starts, so that the client's gap between two requests
         # (the only time a kill can miss an ingest) is as short as it can be.
-        bodies = {lo: batch_body(stream, lo, lo + BATCH)
-                  for lo in range(done, min(done + 30 * BATCH, len(stream["sensors"])), BATCH)}
+        end = min(done + PREPARED * BATCH, len(stream["sensors"]))
+        bodies = {lo: batch_body(stream, lo, lo + BATCH) for lo in range(done, end, BATCH)}
         streaming = threading.Event()
         delay = rng.uniform(0.05, 0.5)
         killed_at: list[float] = []
