@@ -45,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from service.storage.export import to_node_link  # noqa: E402
+from service.storage.export import iter_node_link  # noqa: E402
 from tgng.learner import TGNG  # noqa: E402
 from tgng.world import Maze, explore  # noqa: E402
 
@@ -321,7 +321,7 @@ def main() -> int:
         # --- the plan/act map: learned with the library, created by import
         tr = explore(maze, args.steps, seed=2)
         model = TGNG().partial_fit(tr.sensors, tr.motors, resets=tr.resets)
-        snap = json.dumps(to_node_link("teleport-1M", model.get_state())).encode()
+        snap = b"".join(iter_node_link("teleport-1M", model.get_state()))  # as exported
         status, out = request(port, "POST", "/v1/maps/import", snap)
         if status != 201:
             raise RuntimeError(f"import failed: {status} {out[:300]!r}")

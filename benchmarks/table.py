@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from service.domain import planning  # noqa: E402
 from service.domain.schemas import ReachableRequest, TableRequest  # noqa: E402
 from service.domain.views import MapView, build_view  # noqa: E402
-from service.storage.export import to_node_link  # noqa: E402
+from service.storage.export import iter_node_link  # noqa: E402
 from tgng.learner import TGNG  # noqa: E402
 from tgng.state import TGNGState  # noqa: E402
 from tgng.world import explore  # noqa: E402
@@ -144,7 +144,7 @@ def http_table_ms(state: TGNGState, repeats: int) -> tuple[float, float]:
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.2)
-            snap = json.dumps(to_node_link("tele", state)).encode()
+            snap = b"".join(iter_node_link("tele", state))  # as exported
             map_id = json.loads(post(port, "/v1/maps/import", snap))["id"]
             url = f"/v1/maps/{map_id}/table"
             post(port, url, table_body(state.n_nodes, 100, 1, gamma=0.5))  # view and kernels

@@ -330,7 +330,7 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
                 # neighbours ages by nu for each):  age_e <- age_e + nu  for every edge
                 # e = (u, v) of every neighbour u of s1, v != s1. An edge then ages with
                 # the traffic around its ends, not only with their own wins: a node whose
-                # cell a new wall cut down to a sliver seldom wins (3 to 17 times in the
+                # cell a new wall cut down to a sliver seldom wins (at most 17 times in the
                 # 20,000 steps after the change, teleport seed 0), so its edges through the
                 # wall, aged only on those wins, outlive the change; the nodes next to it, on
                 # either side of the wall, win all the time.

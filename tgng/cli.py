@@ -488,7 +488,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     else:
         if args.map is not None:
             try:
-                with open(args.map) as fh:
+                with open(args.map, "rb") as fh:  # JSON is UTF-8 whatever the locale
                     data = json.load(fh)
             except OSError as exc:
                 raise CLIError(f"cannot read {args.map}: {exc.strerror}") from exc

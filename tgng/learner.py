@@ -116,7 +116,7 @@ class TGNG:
         their edges. With GNG's ageing alone an edge ages only when one of its own ends
         wins, so an edge through a wall that has appeared, between nodes whose cells the
         wall cut down to slivers, outlives the change by more than 20,000 steps (such
-        nodes win 3 to 17 times in 20,000 steps, measured); the nodes next to them, on either
+        nodes win at most 17 times in 20,000 steps, measured); the nodes next to them, on either
         side of the wall, win all the time. A real edge is traversed again before it
         ages out, and one that is removed is learned afresh at its next traversal; but an
         edge seldom traversed for the traffic around it is lost more often: on the

@@ -16,11 +16,12 @@ def parse_snapshot(body: bytes, *, max_nodes: int, max_degree: int) -> tuple[str
     :data:`export.EDGES_MEMBER`, closed, is parsed as an object of its own, and gives the
     state; the rest is then the edge list. If its bytes are the list the export writes for
     that state (:func:`export.iter_edge_list`), as in the service's own export, it is not
-    decoded at all; if not, it is decoded on its own and compared. Either way the answer is
-    the whole body's: an object closed where its last member begins is the whole object
-    without that member, equal bytes are an equal list, and a rest that is one JSON value
-    is that member's value. Any other body (spacing, a member after the edge list, a part
-    refused) is parsed whole and checked, so a refusal is the same as it always was.
+    decoded at all; if not, it is decoded on its own and compared. Either way a snapshot so
+    accepted is the whole body's: an object closed where its last member begins is the
+    whole object without that member, equal bytes are an equal list, and a rest that is one
+    JSON value is that member's value. Any other body (spaces between the members, a member
+    after the edge list, anything refused) is parsed whole and checked, so a refusal is the
+    same as it always was (refusing one so costs the parse of its head twice).
     """
     read = _read_in_two_parts(body, max_nodes=max_nodes, max_degree=max_degree)
     if read is not None:
@@ -48,9 +49,11 @@ def _read_in_two_parts(
         return name, state
     try:
         edges = loads_strict(memoryview(body)[start:-1])
-    except ValueError:  # not one value (or not JSON): the whole body is parsed
+        export.check_edge_list(edges, state)
+    except (ValueError, ServiceError):  # not one value, or refused: the whole body decides
+        # (a refusal too: alone the list is one level less deep than in the body, so a list
+        # at orjson's depth limit parses alone and is malformed JSON in the body)
         return None
-    export.check_edge_list(edges, state)
     return name, state
 
 

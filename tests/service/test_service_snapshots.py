@@ -7,10 +7,12 @@ import weakref
 from typing import Any
 
 import networkx as nx
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from svc_helpers import as_observations, assert_problem, library_snapshot, new_map, walk
 
+from service.exceptions import ServiceError
 from tgng.learner import TGNG
 
 JSON = {"content-type": "application/json"}
@@ -143,9 +145,9 @@ def test_an_edited_own_export_is_read_whole_and_refused(
     client: TestClient, learned: tuple[int, dict], monkeypatch: pytest.MonkeyPatch, edit: str
 ) -> None:
     """Bytes of the service's own export changed in its edge list (a digit of a motor, an
-    edge dropped) are not the list the state gives: the list is parsed and refused as the
-    whole body is. After something after the list, or with the list's member renamed, the
-    body is parsed whole (accepted, and refused)."""
+    edge dropped) are not the list the state gives: the list is parsed on its own, refused,
+    and the whole body then gives the refusal. After something after the list, or with the
+    list's member renamed, the body is parsed whole (accepted, and refused)."""
     from service.storage.export import EDGES_MEMBER
 
     map_id, _ = learned
@@ -168,8 +170,8 @@ def test_an_edited_own_export_is_read_whole_and_refused(
         code = 422
     seen = _watch_parses(monkeypatch)
     r = client.post("/v1/maps/import", content=body, headers=JSON)
-    parses = {"number": ["part", "part"], "edge": ["part", "part"], "tail": ["part", "whole"],
-              "member": ["whole"]}  # "member": no edge list's member to cut at
+    parses = {"number": ["part", "part", "whole"], "edge": ["part", "part", "whole"],
+              "tail": ["part", "whole"], "member": ["whole"]}  # "member": nothing to cut at
     assert [name for name, _ in seen if name != "freed"] == parses[edit]
     if code == 201:
         assert r.status_code == 201, r.text
@@ -277,3 +279,59 @@ def test_import_rejects_invalid_snapshots(client: TestClient, learned: tuple[int
         client.post("/v1/maps/import", content=b"[]", headers=JSON), 422, "invalid_snapshot"
     )
     assert client.get("/v1/maps").json()["count"] == count
+
+
+def _outcome(read: Any) -> Any:
+    """What reading a body gives: the name and state's arrays, or the refusal's type and
+    message."""
+    try:
+        name, state = read()
+    except ServiceError as exc:
+        return type(exc).__name__, str(exc)
+    return name, state.to_json()
+
+
+@pytest.mark.parametrize("case", [
+    "own", "spaced list", "depth 1023", "depth 1024", "depth 1025", "edges twice, first bad",
+    "edges twice, last bad", "space at the end", "space before the last brace",
+    "member after", "empty head", "not an object", "an escaped look-alike in a string",
+])
+def test_the_two_part_read_is_the_whole_bodys(case: str) -> None:
+    """parse_snapshot's answer (the state, or the refusal and its message) is the one of
+    parsing the whole body and checking it, for bodies made to tell them apart."""
+    from service.domain.ingest import load_json
+    from service.domain.snapshots import parse_snapshot
+    from service.storage.export import EDGES_MEMBER, from_node_link, iter_node_link
+
+    rng = np.random.default_rng(0)
+    model = TGNG(theta=0.3).partial_fit(rng.random((300, 2)) * 3, rng.normal(size=(300, 2)))
+    snap = b"".join(iter_node_link("m", model.get_state()))
+    cut = snap.rfind(EDGES_MEMBER)
+    head, edges = snap[:cut], snap[cut + len(EDGES_MEMBER) : -1]
+    spaced = json.dumps(json.loads(edges)).encode()
+    body = {
+        "own": snap,
+        "spaced list": head + EDGES_MEMBER + spaced + b"}",
+        "depth 1023": head + EDGES_MEMBER + b"[" * 1023 + b"]" * 1023 + b"}",
+        "depth 1024": head + EDGES_MEMBER + b"[" * 1024 + b"]" * 1024 + b"}",
+        "depth 1025": head + EDGES_MEMBER + b"[" * 1025 + b"]" * 1025 + b"}",
+        "edges twice, first bad": head + b',"edges":[]' + EDGES_MEMBER + edges + b"}",
+        "edges twice, last bad": head + EDGES_MEMBER + edges + b',"edges":[]}',
+        "space at the end": snap + b" ",
+        "space before the last brace": snap[:-1] + b" }",
+        "member after": snap[:-1] + b',"x":[1]}',
+        "empty head": b"{" + EDGES_MEMBER + edges + b"}",
+        "not an object": b"[" + head[1:] + EDGES_MEMBER + edges + b"]",
+        "an escaped look-alike in a string": snap[:-1] + b',"y":"' + EDGES_MEMBER.replace(
+            b'"', b'\\"') + b'[]"}',
+    }[case]
+    limits = {"max_nodes": 10**6, "max_degree": 10**6}
+    two_part = _outcome(lambda: parse_snapshot(body, **limits))
+    whole = _outcome(lambda: from_node_link(load_json(body, "the snapshot"), **limits))
+    assert two_part == whole
+    if case in ("own", "spaced list", "edges twice, first bad", "space at the end",
+                "space before the last brace", "member after",
+                "an escaped look-alike in a string"):
+        assert two_part[0] == "m"  # accepted
+    else:
+        assert two_part[0] in ("InvalidSnapshot", "MalformedJson"), two_part
