@@ -116,12 +116,11 @@ class TGNG:
         their edges. With GNG's ageing alone an edge ages only when one of its own ends
         wins, so an edge through a wall that has appeared, between nodes whose cells the
         wall cut down to slivers, outlives the change by more than 20,000 steps (such
-        nodes win at most 17 times in 20,000 steps, measured); the nodes next to them, on either
-        side of the wall, win all the time. A real edge is traversed again before it
-        ages out, and one that is removed is learned afresh at its next traversal; but an
-        edge seldom traversed for the traffic around it is lost more often: on the
-        training layouts
-        :math:`\nu` = .5 re-routes after a closed corridor (70.0 of 72 pairs after
+        nodes win at most 17 times in 20,000 steps, measured); the nodes next to them, on
+        either side of the wall, win all the time. A real edge is traversed again before
+        it ages out, and one that is removed is learned afresh at its next traversal; but
+        an edge seldom traversed for the traffic around it is lost more often: on the
+        training layouts :math:`\nu` = .5 re-routes after a closed corridor (70.0 of 72 pairs after
         20,000 steps against 50.5) but loses 17 pairs of 72 at x,y noise
         :math:`\sigma` = .3 and 22 with distance sensors at :math:`\sigma` = 3 after
         1M steps (already :math:`\nu` = .02 loses 9 at x,y :math:`\sigma` = .3, as
@@ -295,7 +294,7 @@ class TGNG:
             raise bad(f"auto_factor must be a number > 0, got {self.auto_factor!r}")
         if self.ageing not in AGEING:
             raise bad(f"ageing must be one of {AGEING}, got {self.ageing!r}")
-        for name in ("min_share", "adapt"):
+        for name in ("min_share", "adapt", "stall", "neighbour_ageing"):
             v = getattr(self, name)
             if not (is_real(v) and 0 <= v <= 1):
                 raise bad(f"{name} must be in [0, 1], got {v!r}")
@@ -304,10 +303,6 @@ class TGNG:
             raise bad(f"confidence must be in [0, {MAX_CONFIDENCE}], got {self.confidence!r}")
         if not (is_real(self.confidence_share) and 0 < self.confidence_share <= 1):
             raise bad(f"confidence_share must be in (0, 1], got {self.confidence_share!r}")
-        if not (is_real(self.stall) and 0 <= self.stall <= 1):
-            raise bad(f"stall must be in [0, 1], got {self.stall!r}")
-        if not (is_real(self.neighbour_ageing) and 0 <= self.neighbour_ageing <= 1):
-            raise bad(f"neighbour_ageing must be in [0, 1], got {self.neighbour_ageing!r}")
 
     # --------------------------------------------------------------- learning
     def fit(self, sensors: ArrayLike, motors: ArrayLike | None,
