@@ -196,3 +196,26 @@ def test_explore_can_start_where_an_earlier_exploration_ended():
         more.sensors.tolist())
     with pytest.raises(ValueError, match="not a position in a free block"):
         explore("maze", 10, seed=0, start=(0.5, 0.5))  # a border wall
+
+
+def test_explore_can_stream_failed_moves():
+    maze = Maze.load("maze")
+    plain = explore(maze, 3_000, seed=6)
+    traj = explore(maze, 3_000, seed=6, failed_moves=True)
+    again = explore(maze, 3_000, seed=6, failed_moves=True)
+    for field in ("sensors", "motors", "resets", "positions"):
+        assert np.array_equal(getattr(traj, field), getattr(again, field))
+    assert not np.array_equal(traj.positions, plain.positions)
+    stood = np.all(traj.positions[1:] == traj.positions[:-1], axis=1)
+    # a failed move is a row of its own: a step tried into a wall, the robot where it stood
+    assert 0.05 < stood.mean() < 0.3
+    tried = traj.positions[:-1][stood] + traj.motors[1:][stood]
+    assert all(maze.grid[maze.block_of(x, y)] == WALL for x, y in tried)
+    assert np.array_equal(traj.sensors[1:][stood], traj.sensors[:-1][stood])
+    # every row keeps a step's motor, and the robot still never enters a wall
+    assert np.allclose(np.linalg.norm(traj.motors[1:], axis=1), STEP_LENGTH)
+    assert {maze.grid[maze.block_of(x, y)] for x, y in traj.positions} == {FREE}
+    # after a failed move the heading is drawn again: the next row never repeats the push
+    failed = np.flatnonzero(stood) + 1
+    failed = failed[failed + 1 < len(traj.motors)]
+    assert np.all(np.any(traj.motors[failed + 1] != traj.motors[failed], axis=1))

@@ -116,36 +116,44 @@ def sense(grid, pos, sensor, scale, out):
 
 @numba.njit(cache=True)
 def explore_kernel(grid, exits, pos, heading, step_length, p, sensor, scale, noise, rng,
-                   sensors, motors, positions):
+                   failed_moves, sensors, motors, positions):
     """Random exploration (section III): fill ``sensors``, ``motors``, ``positions``.
 
     Each step the heading changes to a uniformly random angle with probability
     ``p``; a heading whose step would end in a wall is redrawn until it does not.
     The step of length ``step_length`` is then taken (through a teleporter if it
-    ends in one). ``motors[t]`` is the step that led to ``positions[t]``.
+    ends in one). ``motors[t]`` is the step that led to ``positions[t]``. With
+    ``failed_moves``, a step that would end in a wall is tried: it is a row of its own
+    (the motor tried, the robot where it stood), and the heading is then redrawn.
     Returns the final heading; ``pos`` is updated in place.
     """
     n = sensors.shape[0]
     d = sensors.shape[1]
     new = np.empty(2)
+    tries = 0
     for t in range(n):
         if rng.random() < p:
             heading = rng.uniform(0.0, 2.0 * math.pi)
-        tries = 0
+        if not failed_moves:
+            tries = 0
         while True:
             mx = step_length * math.cos(heading)
             my = step_length * math.sin(heading)
             if block_at(grid, pos[0] + mx, pos[1] + my) != WALL:
+                tries = 0
                 break
             heading = rng.uniform(0.0, 2.0 * math.pi)
             tries += 1
             if tries > 10000:
                 raise RuntimeError("explorer is boxed in: every heading ends in a wall")
+            if failed_moves:
+                break
         motors[t, 0] = mx
         motors[t, 1] = my
-        move(grid, exits, pos, motors[t], new)
-        pos[0] = new[0]
-        pos[1] = new[1]
+        if tries == 0:  # the step is taken
+            move(grid, exits, pos, motors[t], new)
+            pos[0] = new[0]
+            pos[1] = new[1]
         positions[t, 0] = pos[0]
         positions[t, 1] = pos[1]
         sense(grid, pos, sensor, scale, sensors[t])

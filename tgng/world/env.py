@@ -219,6 +219,7 @@ def explore(
     distance_scale: float = DISTANCE_SCALE,
     seed: int | np.random.Generator | None = None,
     start: ArrayLike | None = None,
+    failed_moves: bool = False,
 ) -> Trajectory:
     """Explore a maze at random, as the paper's robot does (section III).
 
@@ -289,7 +290,8 @@ def explore(
     if noise > 0:
         sensors[0] += noise * rng.standard_normal(d)
     _kernels.explore_kernel(maze.grid, maze.exits, pos, heading, step_length, p, code,
-                            distance_scale, noise, rng, sensors[1:], motors[1:], positions[1:])
+                            distance_scale, noise, rng, bool(failed_moves), sensors[1:],
+                            motors[1:], positions[1:])
     resets = np.zeros(n_steps, dtype=bool)
     resets[0] = True
     return Trajectory(sensors=sensors, motors=motors, resets=resets, positions=positions)
