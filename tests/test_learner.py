@@ -389,7 +389,8 @@ def test_stall_forgets_the_out_edges_a_failed_move_contradicts():
     model = TGNG(**params, stall=0.1).partial_fit(X, M)
     edges = {tuple(e): i for i, e in enumerate(model.edges_.tolist())}
     e01, e12 = edges[(1, 0)], edges[(2, 1)]  # inserted nodes link [new, nearest]
-    # 1 -> 2 points along +x, within 45 degrees of (1, 0.1): forgotten (exp and motor 0);
+    # 1 -> 2 (traversed once) points along +x, within 45 degrees of (1, 0.1): halved below
+    # one traversal, so forgotten (exp and motor 0);
     # 1 -> 0 points the other way and 2 -> 1 is the other direction: kept as they were.
     assert model.experience_[e12].tolist() == [before.experience_[e12][0], 0.0]
     assert model.motors_[e12][1].tolist() == [0.0, 0.0]
@@ -399,11 +400,48 @@ def test_stall_forgets_the_out_edges_a_failed_move_contradicts():
     # stays the median of the five moves of 1
     assert model.get_state().input_change == 1.0
     # without stall the same stream keeps every edge
-    plain = TGNG(**params).partial_fit(X, M)
+    plain = TGNG(**params, stall=0.0).partial_fit(X, M)
     assert plain.experience_.tolist() == before.experience_.tolist()
     # the planner no longer goes 1 -> 2
     g = model.graph()
     assert (1, 2) not in set(zip(g.sources.tolist(), g.indices.tolist(), strict=True))
+
+
+def _pushed(pushes: int) -> TGNG:
+    """Nodes 0..3 at 0, 1, 2, 3 (1-D), walked 0 1 2 3 2 1 2 1, then ``pushes`` failed moves
+    (+1, the input unchanged) at node 1, whose edge 1 -> 2 has been traversed twice."""
+    X = np.array([[0.0], [1.0], [2.0], [3.0], [2.0], [1.0], [2.0], [1.0], *[[1.0]] * pushes])
+    M = np.array([[0.0], [1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0], [-1.0],
+                  *[[1.0]] * pushes])
+    params = {"theta": 0.5, "delta": 1.0, "adapt": 0.0, "max_age": None, "stall": 0.1}
+    return TGNG(**params).partial_fit(X, M)
+
+
+def test_a_failed_move_halves_the_experience_it_contradicts_and_ages_the_neighbours():
+    before, once, twice = _pushed(0), _pushed(1), _pushed(2)
+    edges = {tuple(sorted(e)): i for i, e in enumerate(before.edges_.tolist())}
+    e01, e12, e23 = edges[(0, 1)], edges[(1, 2)], edges[(2, 3)]
+    side = 1 if before.edges_[e12][0] == 2 else 0  # the direction 1 -> 2
+    assert before.experience_[e12][side] == 2.0
+    # one push is evidence, not proof: 2 -> 1 traversal; the motor average is kept
+    assert once.experience_[e12][side] == 1.0
+    assert once.motors_[e12][side].tolist() == before.motors_[e12][side].tolist()
+    # the second leaves less than one traversal: the direction is forgotten
+    assert twice.experience_[e12][side] == 0.0
+    assert twice.motors_[e12][side].tolist() == [0.0]
+    # the other direction, and 1 -> 0 (pointing away from the push), are kept
+    assert twice.experience_[e12][1 - side] == before.experience_[e12][1 - side]
+    assert twice.experience_[e01].tolist() == before.experience_[e01].tolist()
+    # the robot stood still: node 1's own edges do not age; its neighbour 2's edge to 3
+    # ages by one a push (GNG step 4, as if 2 had won without taking it)
+    assert [m.age_[e01] for m in (once, twice)] == [before.age_[e01]] * 2
+    assert [m.age_[e12] for m in (once, twice)] == [before.age_[e12]] * 2
+    assert [m.age_[e23] - before.age_[e23] for m in (once, twice)] == [1.0, 2.0]
+    # without the rule a step that changes nothing is an ordinary step: 1's edges age
+    plain = TGNG(theta=0.5, delta=1.0, adapt=0.0, max_age=None, stall=0.0).partial_fit(
+        np.array([[0.0], [1.0], [2.0], [3.0], [2.0], [1.0], [2.0], [1.0], [1.0]]),
+        np.array([[0.0], [1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0], [-1.0], [1.0]]))
+    assert plain.experience_[e12][side] == 2.0 and plain.age_[e12] == before.age_[e12] + 1
 
 
 def _chain(nu: float, max_age: int | None, rows: list[float]) -> TGNG:
@@ -413,7 +451,7 @@ def _chain(nu: float, max_age: int | None, rows: list[float]) -> TGNG:
     M = np.ones((len(X), 1))
     R = np.zeros(len(X), dtype=bool)
     R[3] = True
-    params = {"theta": 0.5, "delta": 1.0, "adapt": 0.0, "max_age": max_age}
+    params = {"theta": 0.5, "delta": 1.0, "adapt": 0.0, "max_age": max_age, "stall": 0.0}
     return TGNG(**params, neighbour_ageing=nu).partial_fit(X, M, R)
 
 

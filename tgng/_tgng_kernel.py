@@ -169,18 +169,29 @@ MEDIAN_RATE = 0.5
 #: cos 45 degrees: a failed motor counts against the out-edges whose motor vector points
 #: within 45 degrees of it.
 BLOCKED_COS = math.sqrt(0.5)
+#: A failed move halves the experience of each direction it contradicts (below one
+#: traversal, the direction is forgotten): one push is evidence against the direction,
+#: not proof, as a node's cell near a wall may hold readings the motor leads on from.
+BLOCKED_KEEP = 0.5
 
 
 @numba.njit(cache=True)
-def _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, u, motor):
-    """A failed move from node ``u``: forget the directions ``u -> v`` it contradicts.
+def _forget_blocked(ends, exp, mv, age, edge_dirty, adj, adj_edge, degree, u, motor,
+                    max_age, cand):
+    """A failed move from node ``u`` (the ``stall`` rule).
 
-    The motor ``motor`` was executed at ``u`` and the input did not change, so no out-edge
-    of ``u`` whose mean motor vector points the same way (cosine >= BLOCKED_COS) leads
-    anywhere from here now: its experience and motor vector in that direction are reset
-    to 0 (exp_uv <- 0, mv_uv <- 0), so the planner stops using it and the next real
-    traversal starts its average afresh (eq. 2, first case). The other direction and the
-    edge itself are kept (ageing removes an edge neither direction uses).
+    The motor ``motor`` was executed at ``u`` and the input did not change, so the out-edges
+    of ``u`` whose mean motor vector points the same way (cosine >= BLOCKED_COS) are
+    contradicted: their experience in that direction is halved (exp_uv <- BLOCKED_KEEP
+    exp_uv), and a direction left with less than one traversal is forgotten (exp_uv <- 0,
+    mv_uv <- 0), so that the planner stops using it and the next real traversal starts its
+    average afresh (eq. 2, first case). The other direction and the edge itself are kept.
+
+    The wall is also next to ``u``'s neighbours, whose cells it may have cut down to
+    slivers that seldom win: each neighbour's edges (but those to ``u``) age by one, as
+    if it had won a step without taking them (GNG step 4), so that an edge through the
+    wall between such slivers ages out with the failed pushes of the robot beside them.
+    ``cand`` is scratch of length >= degree[u].
     """
     norm_m = 0.0
     for k in range(motor.shape[0]):
@@ -197,10 +208,18 @@ def _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, u, motor):
             dot += mv[e, side, k] * motor[k]
             norm_e += mv[e, side, k] * mv[e, side, k]
         if norm_e > 0.0 and dot >= BLOCKED_COS * math.sqrt(norm_e) * norm_m:
-            exp[e, side] = 0.0
-            for k in range(motor.shape[0]):
-                mv[e, side, k] = 0.0
+            exp[e, side] *= BLOCKED_KEEP
+            if exp[e, side] < 1.0:
+                exp[e, side] = 0.0
+                for k in range(motor.shape[0]):
+                    mv[e, side, k] = 0.0
             edge_dirty[e] = 1
+    nn = degree[u]
+    for k in range(nn):
+        cand[k] = adj[u, k]  # ageing a neighbour may remove its edges, never u's
+    for k in range(nn):
+        _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, cand[k], max_age, 1.0,
+                   u)
 
 
 @numba.njit(cache=True)
@@ -218,11 +237,11 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     step its node wins, or with ``age_transitions`` only on the steps where the winner
     changes; with ``neighbour_ageing`` > 0 the edges of the winner's neighbours age by
     that much on the same steps (not their edges to the winner). ``adapt`` > 0 moves the
-    winner's prototype that
-    fraction of the way to the input (GNG step 6, the winner only). ``stall`` > 0 marks
-    a step whose input changed by less than ``stall`` times the running median change,
-    under a non-zero motor, as a failed move (:func:`_forget_blocked`); such
-    steps are left out of the median.
+    winner's prototype that fraction of the way to the input (GNG step 6, the winner
+    only). ``stall`` > 0 marks a step whose input changed by less than ``stall`` times the
+    running median change, under a non-zero motor, as a failed move
+    (:func:`_forget_blocked`); such steps are left out of the median, age no edge of the
+    winner (the robot did not move through its cell) and teach no edge.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of
@@ -320,7 +339,8 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
             node_dirty[s1] |= CHANGED
             if gint[2] == 1 and not grid_move(W, s1, h, gnext, gcell, hkeys, hhead, gint):
                 gint[2] = 0
-        if not reset and (s1 != s2 or not age_transitions):
+        # GNG step 4, ageing: not on a failed move, where the robot stood still
+        if not reset and not blocked and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
             node_dirty[s1] |= AGED  # every edge of s1 changed: one flag, not one per edge
             if neighbour_ageing > 0.0:
@@ -343,7 +363,10 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
                                neighbour_ageing, s1)
                     node_dirty[nb] |= AGED
         if blocked and s2 >= 0:
-            _forget_blocked(ends, exp, mv, edge_dirty, adj_edge, degree, s2, M[t])
+            _forget_blocked(ends, exp, mv, age, edge_dirty, adj, adj_edge, degree, s2, M[t],
+                            max_age, cand)
+            for k in range(degree[s2]):
+                node_dirty[adj[s2, k]] |= AGED
         if not reset and s1 != s2 and not blocked:  # a failed move teaches no edge
             motor = M[t]
             if not trajectory:

@@ -97,16 +97,29 @@ class TGNG:
         insertion) the winner's prototype moves that fraction of the way to the input,
         so with noisy readings it settles at the mean of the readings it wins rather
         than at the reading that made it. 0 keeps prototypes where they were inserted.
-    stall : float, default 0.0
+    stall : float, default 0.02
         :math:`\rho`, the detection of failed moves, for a world that changes: a step
         whose motor is non-zero but whose input changed by less than ``stall`` times the
-        running median change of the input (steps that change it) is a failed
-        move, say into a passage that has closed. The winner's out-edges whose mean motor
-        vector points within 45 degrees of that motor then lose their experience in that
-        direction (:math:`exp_{uv} \leftarrow 0`), so plans stop crossing where the
-        world no longer lets the robot through, and a later traversal relearns the edge
-        from scratch. A failed move teaches no edge. 0 turns this off (the paper's edges
-        only grow, and are forgotten only by ageing).
+        running median change of the input (steps that change it) is a failed move, say
+        into a passage that has closed. Such a step teaches no edge and ages none of the
+        winner's (the robot did not move through its cell). Against the winner's
+        out-edges whose mean motor vector points within 45 degrees of that motor it is
+        evidence, not proof (a cell beside a wall may hold readings the motor leads on
+        from): their experience in that direction is halved, and a direction left with
+        less than one traversal is forgotten (:math:`exp_{uv} \leftarrow 0`), so that
+        after a few pushes plans stop crossing where the world no longer lets the robot
+        through, and a later traversal relearns the edge from scratch. The wall is next
+        to the winner's neighbours too, whose cells it may have cut down to slivers that
+        seldom win: their edges (but those to the winner) age by one step (GNG step 4),
+        so that an edge through the wall between such slivers ages out with the failed
+        pushes beside it. Noise-free, a failed move changes the input by exactly 0 and a
+        real one by a step, so any small :math:`\rho` finds the first and never the
+        second; with noise a failed move cannot be told from a step and a real move
+        sometimes changes less than :math:`\rho` times the median, so :math:`\rho`
+        is kept small: .02 (chosen on training layouts, docs/robustness.md, section 7)
+        costs nothing measurable at x,y noise :math:`\sigma` = .3, where .1 loses 3
+        pairs of 72. 0 turns this off (the paper's edges only grow, and are forgotten
+        only by ageing).
     neighbour_ageing : float, default 0.0
         :math:`\nu`, neighbour ageing, for a world that changes: on each step that ages
         the winner's edges (GNG step 4), the edges of each of the winner's neighbours
@@ -223,7 +236,7 @@ class TGNG:
         confidence: float = 3.0,
         confidence_share: float = 0.7,
         adapt: float = 0.05,
-        stall: float = 0.0,
+        stall: float = 0.02,
         neighbour_ageing: float = 0.0,
     ) -> None:
         self.theta = theta
