@@ -14,10 +14,13 @@ after it changed, and is scored on the start-goal pairs that are still reachable
   map sees the robot's own failed moves (the learner's ``stall`` rule), re-plans, and
   :func:`run_change` records whether any plan still crosses what is gone.
 
-Two mechanisms forget: GNG's edge ageing (``max_age``: an edge whose ends keep winning
-without it being traversed is removed) and the learner's failed-move rule (``stall``: a
-motor that did not change the input resets the experience of the out-edges it
-contradicts). ``tgng experiment change`` runs it (docs/robustness.md, section 7).
+The exploring robot streams its failed moves (a step tried into a wall is a row of its
+own, :func:`tgng.world.explore` with ``failed_moves``), as a robot that does not know a
+passage has closed finds out by bumping into it. Two mechanisms forget: GNG's edge ageing
+(``max_age``: an edge whose ends keep winning without it being traversed is removed) and
+the learner's failed-move rule (``stall``: a motor that did not change the input halves
+the experience of the out-edges it contradicts, and ages the edges of the winner's
+neighbours). ``tgng experiment change`` runs it (docs/robustness.md, section 7).
 """
 
 from __future__ import annotations
@@ -225,9 +228,14 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
 def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
                steps: int = 100_000, further: Sequence[int] = FURTHER,
                learner: dict[str, Any] | None = None, step_length: float = STEP_LENGTH,
-               drive: bool = True) -> list[dict[str, Any]]:
+               drive: bool = True, failed_moves: bool = True) -> list[dict[str, Any]]:
     """Learn ``steps`` readings, change the maze, keep exploring; score after each of
     ``further`` further steps (x,y sensors).
+
+    With ``failed_moves`` (the default) the exploring robot streams its failed moves,
+    before the change and after it (:func:`tgng.world.explore`): a robot that does not
+    know the wall is there finds it by bumping into it. Without, it explores as the
+    paper's robot, which never tries a step into a wall.
 
     Scores are on the original maze's nine locations, counting only the pairs still
     reachable in the changed maze. With ``drive``, each pair whose plan (on the map learned
@@ -253,7 +261,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         gone = list(maze.pairs[pair])
         changed = maze.changed(remove_pairs=[pair])
     limit = step_limit(step_length)
-    traj = explore(maze, steps, step_length=step_length, seed=seed)
+    traj = explore(maze, steps, step_length=step_length, seed=seed, failed_moves=failed_moves)
     model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets)
     base = {"layout": maze.name, "change": change, "gone": [list(b) for b in gone],
             "seed": seed, "steps": steps}
@@ -271,7 +279,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     last = traj.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     more = explore(changed, max(further) + 1, step_length=step_length,
-                   seed=np.random.default_rng([seed, 1]), start=start)
+                   seed=np.random.default_rng([seed, 1]), start=start,
+                   failed_moves=failed_moves)
     done = 0
     for k in sorted(further):
         model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],
@@ -320,7 +329,8 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
 
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 learner: dict[str, Any] | None = None, steps: int = 100_000,
-                further: Sequence[int] = FURTHER) -> list[dict[str, Any]]:
+                further: Sequence[int] = FURTHER,
+                failed_moves: bool = True) -> list[dict[str, Any]]:
     """:func:`run_change` for every layout, seed and change it allows (a passage closes on
     every layout; a teleporter pair goes where there is one), ``jobs`` in parallel."""
     tasks = []
@@ -331,7 +341,8 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 continue
             tasks += [(layout, change, seed) for seed in range(seeds)]
 
-    options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner}
+    options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner,
+                               "failed_moves": failed_moves}
     if jobs <= 1:
         return [row for layout, change, seed in tasks
                 for row in run_change(layout, seed=seed, change=change, **options)]
