@@ -64,10 +64,24 @@ def test_crosses_by_node_hop_midpoint_or_teleport():
                       [7.5, H - 1 - 5 + 0.5]])
     graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
                                          np.zeros((3, 2, 2)))
-    assert crosses(graph, [0, 1], maze, [(1, 2)])  # node 1 is in block (1, 2)
+    assert crosses(graph, [0, 1], maze, [(1, 2)])  # it ends in block (1, 2)
+    assert crosses(graph, [0, 1, 2], maze, [(1, 2)])  # through it, from (1, 1) to (1, 3)
+    assert crosses(graph, [0, 2], maze, [(1, 2)])  # a hop over it
     assert not crosses(graph, [0, 1], maze, [(1, 3)])
     assert not crosses(graph, [2, 3], maze, [(5, 5)])  # a long hop far from it
     assert crosses(graph, [2, 3], maze, [(1, 4)])  # a long hop starting next to it
+
+
+def test_a_plan_that_touches_a_sliver_at_the_wall_and_turns_back_does_not_cross():
+    # node 1 lies inside the closed block (1, 2), 0.1 from its face with block (1, 1): its
+    # cell is readings at that face, which the robot still reaches from (1, 1)
+    maze = Maze.from_text(CORRIDORS, name="loops")
+    y = maze.shape[0] - 1 - 1 + 0.5
+    nodes = np.array([[1.5, y], [2.1, y], [1.6, y + 0.3], [3.5, y]])
+    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [1, 3]], np.ones((3, 2)),
+                                         np.zeros((3, 2, 2)))
+    assert not crosses(graph, [0, 1, 2], maze, [(1, 2)])
+    assert crosses(graph, [0, 1, 3], maze, [(1, 2)])  # on through the wall to (1, 3)
 
 
 def test_run_change_scores_only_reachable_pairs_and_is_reproducible():

@@ -167,23 +167,38 @@ def busiest_pair(maze: Maze, locations: np.ndarray | None = None) -> int:
     return order[0]
 
 
+#: Spacing, in blocks, of the points at which :func:`crosses` tests a hop.
+CROSS_STEP = 0.05
+
+
 def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
             blocks: Sequence[tuple[int, int]]) -> bool:
-    """Whether a planned path (x,y prototypes) goes through any of ``blocks``: a node of it,
-    or the midpoint of a hop (hops are about a step long), lies in one; or a hop longer
-    than 2 blocks (a teleport) starts within 1.5 blocks of one's centre (a teleporter
-    that is gone)."""
+    """Whether a planned path (x,y prototypes) goes through any of ``blocks``.
+
+    A hop longer than 2 blocks (a teleport) that starts within 1.5 blocks of one's centre
+    uses a teleporter that is gone. Otherwise the path's nodes inside the blocks are left
+    out (a node whose cell a new wall cut down to a sliver stands for readings at the
+    wall's face, which the robot still reaches), and the path crosses if the straight line
+    between two consecutive nodes left, tested every ``CROSS_STEP`` blocks, passes
+    through one of the blocks, or if the path starts or ends inside one.
+    """
     targets = {tuple(b) for b in blocks}
     centres = np.array([maze.block_center(*b) for b in targets])
     pts = graph.nodes[np.asarray(path, dtype=np.int64)]
-    if any(maze.block_of(*p) in targets for p in pts):
-        return True
     for a, b in zip(pts[:-1], pts[1:], strict=True):
-        if np.hypot(*(b - a)) > 2.0:
-            if np.min(np.hypot(*(centres - a).T)) <= 1.5:
-                return True
-        elif maze.block_of(*((a + b) / 2)) in targets:
+        if np.hypot(*(b - a)) > 2.0 and np.min(np.hypot(*(centres - a).T)) <= 1.5:
             return True
+    inside = np.array([maze.block_of(*p) in targets for p in pts], dtype=bool)
+    if inside[0] or inside[-1]:
+        return True
+    kept = pts[~inside]
+    for a, b in zip(kept[:-1], kept[1:], strict=True):
+        length = float(np.hypot(*(b - a)))
+        if length > 2.0:
+            continue  # a teleport, judged above
+        for f in np.linspace(0.0, 1.0, max(2, math.ceil(length / CROSS_STEP) + 1)):
+            if maze.block_of(*(a + f * (b - a))) in targets:
+                return True
     return False
 
 
