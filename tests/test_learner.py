@@ -423,7 +423,7 @@ def test_a_failed_move_halves_the_experience_it_contradicts_and_ages_the_neighbo
     e01, e12, e23 = edges[(0, 1)], edges[(1, 2)], edges[(2, 3)]
     side = 1 if before.edges_[e12][0] == 2 else 0  # the direction 1 -> 2
     assert before.experience_[e12][side] == 2.0
-    # one push is evidence, not proof: 2 -> 1 traversal; the motor average is kept
+    # one push is evidence, not proof: two traversals become one; the motor average is kept
     assert once.experience_[e12][side] == 1.0
     assert once.motors_[e12][side].tolist() == before.motors_[e12][side].tolist()
     # the second leaves less than one traversal: the direction is forgotten
@@ -437,6 +437,18 @@ def test_a_failed_move_halves_the_experience_it_contradicts_and_ages_the_neighbo
     assert [m.age_[e01] for m in (once, twice)] == [before.age_[e01]] * 2
     assert [m.age_[e12] for m in (once, twice)] == [before.age_[e12]] * 2
     assert [m.age_[e23] - before.age_[e23] for m in (once, twice)] == [1.0, 2.0]
+    # a store is told of every edge that changed: 1 -> 2 (halved) and 2-3 (aged)
+    model = _pushed(0)
+    model.take_changes()
+    model.partial_fit(np.array([[1.0]]), np.array([[1.0]]))
+    assert {int(model.edge_ids_[e12]), int(model.edge_ids_[e23])} <= set(
+        model.take_changes().edges.tolist())
+    # ageing the neighbours never removes the winner's own edges, even those older than a
+    # max_age lowered since they aged
+    model.set_params(max_age=1)
+    model.partial_fit(np.array([[1.0]]), np.array([[1.0]]))
+    pairs = {tuple(sorted(e)) for e in model.edges_.tolist()}
+    assert (0, 1) in pairs and (1, 2) in pairs and (2, 3) not in pairs
     # without the rule a step that changes nothing is an ordinary step: 1's edges age
     plain = TGNG(theta=0.5, delta=1.0, adapt=0.0, max_age=None, stall=0.0).partial_fit(
         np.array([[0.0], [1.0], [2.0], [3.0], [2.0], [1.0], [2.0], [1.0], [1.0]]),

@@ -18,8 +18,10 @@ age : (cap_edges,)       steps since the edge last learned (GNG steps 4 and 8)
 counts : int64[3]        [n_nodes, edge slots used (removed edges included), next edge id]
 node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   flags since the estimator last
                          cleared them, what a store must write: a node's bit CHANGED where
-                         it was added or moved, its bit AGED where it won a step (so all its
-                         edges aged); an edge slot's 1 where it was added, learned or removed
+                         it was added or moved, its bit AGED where its edges aged (it won a
+                         step, or it is a neighbour of the winner under neighbour ageing or
+                         of a failed move); an edge slot's 1 where it was added, learned or
+                         removed
 
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.
@@ -146,17 +148,33 @@ def _remove_edge(ends, exp, edge_dirty, adj, adj_edge, degree, e):
 def _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age, amount=1.0,
                skip=-1):
     """GNG steps 4 and 8: age node s1's edges by ``amount`` (but its edge to ``skip``);
-    remove those older than max_age."""
+    remove those older than max_age (never the edge to ``skip``, which did not age)."""
     for k in range(degree[s1]):
         if adj[s1, k] != skip:
             age[adj_edge[s1, k]] += amount
     k = 0
     while k < degree[s1]:
         e = adj_edge[s1, k]
-        if age[e] > max_age:
+        if age[e] > max_age and adj[s1, k] != skip:
             _remove_edge(ends, exp, edge_dirty, adj, adj_edge, degree, e)
         else:
             k += 1
+
+
+@numba.njit(cache=True)
+def _age_neighbours(ends, exp, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
+                    max_age, amount, cand):
+    """Age the edges of each neighbour of node ``u`` by ``amount`` (but their edges to
+    ``u``, which are left as they are), removing those older than max_age; an edge
+    between two neighbours ages by ``amount`` for each. ``cand`` is scratch of length
+    >= degree[u]."""
+    nn = degree[u]
+    for k in range(nn):
+        cand[k] = adj[u, k]  # ageing a neighbour removes none of u's edges: u is skipped
+    for k in range(nn):
+        _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, cand[k], max_age,
+                   amount, u)
+        node_dirty[cand[k]] |= AGED
 
 
 #: Gain of the running median of the input change (theta="auto", stall): the n-th change
@@ -176,8 +194,8 @@ BLOCKED_KEEP = 0.5
 
 
 @numba.njit(cache=True)
-def _forget_blocked(ends, exp, mv, age, edge_dirty, adj, adj_edge, degree, u, motor,
-                    max_age, cand):
+def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
+                    motor, max_age, cand):
     """A failed move from node ``u`` (the ``stall`` rule).
 
     The motor ``motor`` was executed at ``u`` and the input did not change, so the out-edges
@@ -214,12 +232,8 @@ def _forget_blocked(ends, exp, mv, age, edge_dirty, adj, adj_edge, degree, u, mo
                 for k in range(motor.shape[0]):
                     mv[e, side, k] = 0.0
             edge_dirty[e] = 1
-    nn = degree[u]
-    for k in range(nn):
-        cand[k] = adj[u, k]  # ageing a neighbour may remove its edges, never u's
-    for k in range(nn):
-        _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, cand[k], max_age, 1.0,
-                   u)
+    _age_neighbours(ends, exp, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
+                    max_age, 1.0, cand)
 
 
 @numba.njit(cache=True)
@@ -354,19 +368,11 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
                 # 20,000 steps after the change, teleport seed 0), so its edges through the
                 # wall, aged only on those wins, outlive the change; the nodes next to it, on
                 # either side of the wall, win all the time.
-                nn = degree[s1]
-                for k in range(nn):
-                    cand[k] = adj[s1, k]  # ageing u may remove u's edges, never s1's
-                for k in range(nn):
-                    nb = cand[k]
-                    _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, nb, max_age,
-                               neighbour_ageing, s1)
-                    node_dirty[nb] |= AGED
+                _age_neighbours(ends, exp, age, edge_dirty, node_dirty, adj, adj_edge, degree,
+                                s1, max_age, neighbour_ageing, cand)
         if blocked and s2 >= 0:
-            _forget_blocked(ends, exp, mv, age, edge_dirty, adj, adj_edge, degree, s2, M[t],
-                            max_age, cand)
-            for k in range(degree[s2]):
-                node_dirty[adj[s2, k]] |= AGED
+            _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, degree,
+                            s2, M[t], max_age, cand)
         if not reset and s1 != s2 and not blocked:  # a failed move teaches no edge
             motor = M[t]
             if not trajectory:
