@@ -4,7 +4,9 @@ the failed-move rule re-routing a hand-built map."""
 import numpy as np
 import pytest
 
+import tgng.change
 from tgng.change import busiest_pair, busiest_passage, crosses, run_change
+from tgng.cli import main
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import plan
@@ -57,14 +59,13 @@ def test_busiest_pair_needs_teleporters():
     assert 0 <= busiest_pair(Maze.load("teleport")) < len(Maze.load("teleport").pairs)
 
 
-def test_crosses_by_node_hop_midpoint_or_teleport():
+def test_crosses_by_the_line_between_nodes_or_a_teleport():
     maze = Maze.from_text(CORRIDORS, name="loops")
     H = maze.shape[0]
     nodes = np.array([[1.5, H - 1 - 1 + 0.5], [2.5, H - 1 - 1 + 0.5], [3.5, H - 1 - 1 + 0.5],
                       [7.5, H - 1 - 5 + 0.5]])
     graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
                                          np.zeros((3, 2, 2)))
-    assert crosses(graph, [0, 1], maze, [(1, 2)])  # it ends in block (1, 2)
     assert crosses(graph, [0, 1, 2], maze, [(1, 2)])  # through it, from (1, 1) to (1, 3)
     assert crosses(graph, [0, 2], maze, [(1, 2)])  # a hop over it
     assert not crosses(graph, [0, 1], maze, [(1, 3)])
@@ -81,7 +82,20 @@ def test_a_plan_that_touches_a_sliver_at_the_wall_and_turns_back_does_not_cross(
     graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [1, 3]], np.ones((3, 2)),
                                          np.zeros((3, 2, 2)))
     assert not crosses(graph, [0, 1, 2], maze, [(1, 2)])
+    assert not crosses(graph, [0, 1], maze, [(1, 2)])  # a plan may end at the face, too
     assert crosses(graph, [0, 1, 3], maze, [(1, 2)])  # on through the wall to (1, 3)
+
+
+def test_a_plan_through_a_wall_in_short_hops_crosses_however_far_apart_the_nodes_left():
+    # hops of 0.9, 0.6 and 0.9 blocks straight through the closed block (1, 2): without the
+    # two nodes inside it, the nodes left are 2.4 blocks apart, which is no teleport
+    maze = Maze.from_text(CORRIDORS, name="loops")
+    y = maze.shape[0] - 1 - 1 + 0.5
+    nodes = np.array([[1.3, y], [2.2, y], [2.8, y], [3.7, y]])
+    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
+                                         np.zeros((3, 2, 2)))
+    assert crosses(graph, [0, 1, 2, 3], maze, [(1, 2)])
+    assert not crosses(graph, [0, 1, 2, 3], maze, [(1, 4)])
 
 
 def test_run_change_scores_only_reachable_pairs_and_is_reproducible():
@@ -94,3 +108,17 @@ def test_run_change_scores_only_reachable_pairs_and_is_reproducible():
 
 
 CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
+
+
+@pytest.mark.parametrize(("flag", "streamed"), [([], True), (["--no-failed-moves"], False)])
+def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streamed, monkeypatch,
+                                                                   tmp_path, capsys):
+    seen = {}
+
+    def fake(layouts, **kwargs):
+        seen.update(kwargs)
+        return []
+
+    monkeypatch.setattr(tgng.change, "run_changes", fake)
+    assert main(["experiment", "change", "--mazes", "maze", "--out", str(tmp_path), *flag]) == 0
+    assert seen["failed_moves"] is streamed

@@ -180,25 +180,24 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
     out (a node whose cell a new wall cut down to a sliver stands for readings at the
     wall's face, which the robot still reaches), and the path crosses if the straight line
     between two consecutive nodes left, tested every ``CROSS_STEP`` blocks, passes
-    through one of the blocks, or if the path starts or ends inside one.
+    through one of the blocks; a teleport hop (two nodes left that were consecutive on the
+    path, more than 2 blocks apart) is judged by the first rule alone.
     """
     targets = {tuple(b) for b in blocks}
     centres = np.array([maze.block_center(*b) for b in targets])
     pts = graph.nodes[np.asarray(path, dtype=np.int64)]
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
-        if np.hypot(*(b - a)) > 2.0 and np.min(np.hypot(*(centres - a).T)) <= 1.5:
+    hops = np.hypot(*(pts[1:] - pts[:-1]).T)
+    for a, length in zip(pts[:-1], hops, strict=True):
+        if length > 2.0 and np.min(np.hypot(*(centres - a).T)) <= 1.5:
             return True
-    inside = np.array([maze.block_of(*p) in targets for p in pts], dtype=bool)
-    if inside[0] or inside[-1]:
-        return True
-    kept = pts[~inside]
-    for a, b in zip(kept[:-1], kept[1:], strict=True):
-        length = float(np.hypot(*(b - a)))
-        if length > 2.0:
+    kept = [i for i, p in enumerate(pts) if maze.block_of(*p) not in targets]
+    for i, j in zip(kept[:-1], kept[1:], strict=True):
+        if j == i + 1 and hops[i] > 2.0:
             continue  # a teleport, judged above
-        for f in np.linspace(0.0, 1.0, max(2, math.ceil(length / CROSS_STEP) + 1)):
-            if maze.block_of(*(a + f * (b - a))) in targets:
-                return True
+        a, b = pts[i], pts[j]
+        n = max(2, math.ceil(float(np.hypot(*(b - a))) / CROSS_STEP) + 1)
+        if any(maze.block_of(*(a + f * (b - a))) in targets for f in np.linspace(0.0, 1.0, n)):
+            return True
     return False
 
 

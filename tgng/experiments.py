@@ -607,7 +607,8 @@ def cmd_change(args: argparse.Namespace) -> int:
     layouts = args.mazes.split(",") if args.mazes else list(CHANGE_LAYOUTS)
     t0 = time.perf_counter()
     rows = change.run_changes(layouts, seeds=args.seeds, jobs=args.jobs, learner=dict(args.set),
-                              steps=max(1, round(100_000 * args.scale)))
+                              steps=max(1, round(100_000 * args.scale)),
+                              failed_moves=not args.no_failed_moves)
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, "change")
     with open(base + ".json", "w") as fh:
@@ -724,4 +725,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     c = p.add_argument_group("change only")
     c.add_argument("--mazes", default=None, metavar="A,B",
                    help="layouts, comma-separated (default: " + ",".join(CHANGE_LAYOUTS) + ")")
+    c.add_argument("--no-failed-moves", action="store_true",
+                   help="explore as the paper's robot, which never tries a step into a wall "
+                        "(default: the robot streams its failed moves)")
     p.set_defaults(func=cmd_experiment)
