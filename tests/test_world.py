@@ -198,14 +198,21 @@ def test_explore_can_start_where_an_earlier_exploration_ended():
         explore("maze", 10, seed=0, start=(0.5, 0.5))  # a border wall
 
 
+def test_the_papers_explorer_is_unchanged():
+    # positions of seed 0 in `teleport`, written down at 88946de, before failed moves existed
+    traj = explore("teleport", 20_000, seed=0)
+    assert np.allclose(traj.positions[[1, 100, 5_000, 19_999]], [
+        [12.997306414, 3.551829825], [17.564601134, 1.524954208], [18.5, 19.5],
+        [1.640745164, 2.106274215]], rtol=0, atol=1e-8)
+
+
 def test_explore_can_stream_failed_moves():
     maze = Maze.load("maze")
-    plain = explore(maze, 3_000, seed=6)
     traj = explore(maze, 3_000, seed=6, failed_moves=True)
     again = explore(maze, 3_000, seed=6, failed_moves=True)
     for field in ("sensors", "motors", "resets", "positions"):
         assert np.array_equal(getattr(traj, field), getattr(again, field))
-    assert not np.array_equal(traj.positions, plain.positions)
+    assert traj.resets[0] and not traj.resets[1:].any()
     stood = np.all(traj.positions[1:] == traj.positions[:-1], axis=1)
     # a failed move is a row of its own: a step tried into a wall, the robot where it stood
     assert 0.05 < stood.mean() < 0.3

@@ -195,7 +195,8 @@ class Trajectory:
     sensors : ndarray, shape (n, d)
         The (noisy) reading after each step.
     motors : ndarray, shape (n, 2)
-        The motor vector executed to arrive at each reading.
+        The motor vector executed to arrive at each reading (on a failed move, the
+        one tried: the robot stayed where it was).
     resets : ndarray of bool, shape (n,)
         True where an episode starts (only row 0 of a fresh exploration).
     positions : ndarray, shape (n, 2)
@@ -227,7 +228,8 @@ def explore(
     Each step it turns to a uniformly random heading with probability ``p``, and
     redraws the heading while the step would end in a wall (it never enters a
     wall); then it moves ``step_length`` blocks. Row 0 of the result is the
-    starting reading (``resets[0]`` is True, its motor is zero).
+    starting reading (``resets[0]`` is True, its motor is zero). With
+    ``failed_moves`` each step tried into a wall is a row too.
 
     Parameters
     ----------
@@ -251,6 +253,12 @@ def explore(
     start : array-like of shape (2,), optional
         Start here, a position in a free block (say where an earlier exploration ended,
         in a maze that has since changed), instead of at a random block's centre.
+    failed_moves : bool
+        Stream the robot's failed moves too: a step that would end in a wall is tried,
+        and is a row of its own (the motor tried, the reading where the robot stood),
+        after which the heading is redrawn, as a robot that finds a wall by bumping into
+        it (it stops there; :meth:`MazeEnv.step` slides along the wall instead). The
+        paper's robot (False, the default) redraws such a heading without a row.
 
     Returns
     -------
@@ -261,6 +269,9 @@ def explore(
     ValueError
         On a bad ``n_steps``, ``p`` or ``step_length``, or a ``start`` outside the free
         blocks.
+    RuntimeError
+        If the robot is boxed in: 10,000 headings in a row end in a wall (with
+        ``failed_moves``, 10,000 failed rows in a row).
     """
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps!r}")
