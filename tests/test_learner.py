@@ -456,6 +456,36 @@ def test_a_failed_move_halves_the_experience_it_contradicts_and_ages_the_neighbo
     assert plain.experience_[e12][side] == 2.0 and plain.age_[e12] == before.age_[e12] + 1
 
 
+def test_a_move_the_robot_reports_failed_is_a_failed_move_whatever_the_input_did():
+    # the stream of _pushed(1), but the push's reading moved by 0.4 (a slide), more than
+    # stall (0.1) times the median change (1): stall alone does not see it, the flag does
+    X = np.array([[0.0], [1.0], [2.0], [3.0], [2.0], [1.0], [2.0], [1.0], [1.4]])
+    M = np.array([[0.0], [1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0], [-1.0], [1.0]])
+    params = {"theta": 0.5, "delta": 1.0, "adapt": 0.0, "max_age": None, "stall": 0.1}
+    flag = np.zeros(len(X), dtype=bool)
+    flag[-1] = True
+    seen = TGNG(**params).partial_fit(X, M, failed=flag)
+    unseen = TGNG(**params).partial_fit(X, M)
+    pushed = _pushed(1)
+    assert seen.experience_.tolist() == pushed.experience_.tolist()
+    assert seen.age_.tolist() == pushed.age_.tolist()
+    assert unseen.experience_.tolist() != pushed.experience_.tolist()
+    # with any stall (but 0, the rule off), and in fit as in partial_fit
+    small = TGNG(**{**params, "stall": 1e-9}).fit(X, M, None, flag)
+    assert small.experience_.tolist() == pushed.experience_.tolist()
+    off = TGNG(**{**params, "stall": 0.0}).fit(X, M, None, flag)
+    assert off.experience_.tolist() == TGNG(**{**params, "stall": 0.0}).fit(
+        X, M).experience_.tolist()
+    # not where an episode starts, nor without a motor
+    for where in ({"resets": flag}, {"motors": np.where(flag[:, None], 0.0, M)}):
+        args = {"sensors": X, "motors": M, "resets": None, **where}
+        a = TGNG(**params).partial_fit(**args, failed=flag)
+        b = TGNG(**params).partial_fit(**args)
+        assert a.experience_.tolist() == b.experience_.tolist()
+    with pytest.raises(InvalidInput, match="failed must have shape"):
+        TGNG(**params).partial_fit(X, M, failed=flag[:-1])
+
+
 def _chain(nu: float, max_age: int | None, rows: list[float]) -> TGNG:
     """Nodes A, B, C at 0, 1, 2 (1-D, inserted in that order: edges A-B and B-C), then the
     readings ``rows`` from a fresh episode (the first of them a reset)."""

@@ -214,6 +214,8 @@ def test_explore_can_stream_failed_moves():
         assert np.array_equal(getattr(traj, field), getattr(again, field))
     assert traj.resets[0] and not traj.resets[1:].any()
     stood = np.all(traj.positions[1:] == traj.positions[:-1], axis=1)
+    assert np.array_equal(traj.failed[1:], stood) and not traj.failed[0]
+    assert not explore(maze, 3_000, seed=6).failed.any()
     # a failed move is a row of its own: a step tried into a wall, the robot where it stood
     assert 0.05 < stood.mean() < 0.3
     tried = traj.positions[:-1][stood] + traj.motors[1:][stood]
@@ -226,3 +228,14 @@ def test_explore_can_stream_failed_moves():
     failed = np.flatnonzero(stood) + 1
     failed = failed[failed + 1 < len(traj.motors)]
     assert np.all(np.any(traj.motors[failed + 1] != traj.motors[failed], axis=1))
+
+
+def test_env_step_says_when_a_wall_took_some_or_all_of_the_motor():
+    env = MazeEnv(Maze.from_text(TINY), max_step=1.0)
+    env.reset(options={"position": (2.5, 3.5)})  # next to the top wall
+    *_, info = env.step([0.5, 0.0])  # free
+    assert not info["blocked"] and not info["teleported"]
+    *_, info = env.step([0.0, 0.9])  # into the top wall: no move
+    assert info["blocked"] and info["position"].tolist() == [3.0, 3.5]
+    *_, info = env.step([0.25, 0.9])  # slides along it
+    assert info["blocked"] and info["position"].tolist() == [3.25, 3.5]

@@ -237,7 +237,7 @@ def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, d
 
 
 @numba.njit(cache=True)
-def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
+def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
           age_transitions, adapt, stall, neighbour_ageing,
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
           node_dirty, edge_dirty, cand, delta_d,
@@ -254,8 +254,10 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
     winner's prototype that fraction of the way to the input (GNG step 6, the winner
     only). ``stall`` > 0 marks a step whose input changed by less than ``stall`` times the
     running median change, under a non-zero motor, as a failed move
-    (:func:`_forget_blocked`); such steps are left out of the median, age no edge of the
-    winner (the robot did not move through its cell) and teach no edge.
+    (:func:`_forget_blocked`), as is a row that ``F`` marks (a failed move the robot
+    reports; not on a reset row, without a motor or with ``stall`` 0); such steps are left
+    out of the median,
+    age no edge of the winner (the robot did not move through its cell) and teach no edge.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of
@@ -306,12 +308,19 @@ def learn(X, M, R, start, theta, auto_kappa, delta, beta_m, trajectory, max_age,
         # they are a minority of steps, whatever their size.
         th = theta
         blocked = False
+        if F[t] and not reset and stall > 0.0:
+            # A failed move the robot reports (a bumper, a slide along a wall), whatever the
+            # input did: the motor pushed and was not (all) executed.
+            push = 0.0
+            for k in range(M.shape[1]):
+                push += M[t, k] * M[t, k]
+            blocked = push > 0.0
         if (auto_kappa > 0.0 or stall > 0.0) and not reset:
             step = 0.0
             for k in range(x.shape[0]):
                 u = x[k] - prev_x[k]
                 step += u * u
-            if stall > 0.0 and scalars[2] > 0.0:
+            if stall > 0.0 and scalars[2] > 0.0 and not blocked:
                 push = 0.0
                 for k in range(M.shape[1]):
                     push += M[t, k] * M[t, k]

@@ -206,11 +206,12 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
                    mode: str = "weighted") -> dict[str, Any]:
     """Drive from position ``start`` to node ``goal`` in closed loop, learning every step.
 
-    Each reading and the motor that led to it are streamed into ``model`` (its failed moves
-    included), and the goal field is recomputed whenever the map gains a node or a
-    traversable direction, or loses one: the closed loop of a robot that keeps its map
-    up to date while it acts. Returns ``success``, ``steps`` and ``blocked`` (moves whose
-    reading changed by less than ``model.stall`` times the input's median change).
+    Each reading and the motor that led to it are streamed into ``model``, its failed moves
+    marked as a robot with a bumper would (``failed``: the wall took some or all of the
+    motor, a slide along it included), and the goal field is recomputed whenever the map
+    gains a node or a traversable direction, or loses one: the closed loop of a robot that
+    keeps its map up to date while it acts. Returns ``success``, ``steps`` and ``blocked``
+    (the failed moves).
     """
     env = MazeEnv(maze, max_step=step_length)
     obs, _ = env.reset(options={"position": tuple(start)})
@@ -231,11 +232,9 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
         if step == max_steps or not field.activation[node] > 0:
             break
         motor = control_motor(graph, field.activation, node, mode)
-        before = obs
-        obs, *_ = env.step(motor)
-        change = float(np.linalg.norm(obs - before))
-        blocked += change < float(model.stall) * model.input_change_
-        model.partial_fit(obs[None], motor[None])
+        obs, _, _, _, info = env.step(motor)
+        blocked += info["blocked"]
+        model.partial_fit(obs[None], motor[None], failed=[info["blocked"]])
     return {"success": False, "steps": step, "blocked": blocked}
 
 
@@ -247,9 +246,10 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     ``further`` further steps (x,y sensors).
 
     With ``failed_moves`` (the default) the exploring robot streams its failed moves,
-    before the change and after it (:func:`tgng.world.explore`): a robot that does not
-    know the wall is there finds it by bumping into it. Without, it explores as the
-    paper's robot, which never tries a step into a wall.
+    before the change and after it (:func:`tgng.world.explore`), and marks them as failed
+    (``TGNG.partial_fit``'s ``failed``), as a robot with a bumper: one that does not know the
+    wall is there finds it by bumping into it. Without, it explores as the paper's robot,
+    which never tries a step into a wall.
 
     Scores are on the original maze's nine locations, counting only the pairs still
     reachable in the changed maze. With ``drive``, each pair whose plan (on the map learned
@@ -276,7 +276,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         changed = maze.changed(remove_pairs=[pair])
     limit = step_limit(step_length)
     traj = explore(maze, steps, step_length=step_length, seed=seed, failed_moves=failed_moves)
-    model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets)
+    model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets, traj.failed)
     base = {"layout": maze.name, "change": change, "gone": [list(b) for b in gone],
             "seed": seed, "steps": steps}
 
@@ -298,7 +298,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     done = 0
     for k in sorted(further):
         model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],
-                          more.resets[done:k + 1])
+                          more.resets[done:k + 1], more.failed[done:k + 1])
         done = k + 1
         rows.append({**base, "further": k, **score(model, changed)})
     return rows

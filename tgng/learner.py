@@ -319,16 +319,17 @@ class TGNG:
 
     # --------------------------------------------------------------- learning
     def fit(self, sensors: ArrayLike, motors: ArrayLike | None,
-            resets: ArrayLike | None = None) -> TGNG:
+            resets: ArrayLike | None = None, failed: ArrayLike | None = None) -> TGNG:
         """Forget everything learned, then :meth:`partial_fit` one stream (scikit-learn's
         ``fit``: the same stream always gives the same map)."""
         for name in list(vars(self)):
             if name.startswith("_"):
                 delattr(self, name)
-        return self.partial_fit(sensors, motors, resets)
+        return self.partial_fit(sensors, motors, resets, failed)
 
     def partial_fit(self, sensors: ArrayLike, motors: ArrayLike | None,
-                    resets: ArrayLike | None = None) -> TGNG:
+                    resets: ArrayLike | None = None,
+                    failed: ArrayLike | None = None) -> TGNG:
         """Learn from a batch of consecutive readings.
 
         Parameters
@@ -343,6 +344,13 @@ class TGNG:
             True where a new episode starts: no edge is learned from the previous
             reading to this one. Default: no resets (the stream continues the
             previous batch).
+        failed : array_like of bool, shape (n,), optional
+            True where the robot knows that the motor ``motors[t]`` failed, in full or
+            in part (a bumper, a slide along a wall): the step is a failed move whatever
+            the input did, as one that ``stall`` detects (see ``stall``), with any
+            ``stall`` > 0 (0 turns the rule off, these rows included). Rows that start an
+            episode or have a zero motor are not. Default: none; noisy readings hide a
+            failed move from ``stall``, not from this.
 
         Returns
         -------
@@ -389,6 +397,10 @@ class TGNG:
              else np.ascontiguousarray(resets, dtype=np.bool_))
         if R.shape != (X.shape[0],):
             raise InvalidInput(f"resets must have shape ({X.shape[0]},), got {R.shape}")
+        F = (np.zeros(X.shape[0], dtype=np.bool_) if failed is None
+             else np.ascontiguousarray(failed, dtype=np.bool_))
+        if F.shape != (X.shape[0],):
+            raise InvalidInput(f"failed must have shape ({X.shape[0]},), got {F.shape}")
         if not np.all(np.isfinite(X)):
             raise InvalidInput("sensors contain NaN or infinity")
         if not np.all(np.isfinite(M)):
@@ -411,7 +423,7 @@ class TGNG:
         start = 0
         while start < X.shape[0]:
             done, code = _k.learn(
-                X, M, R, start, theta, kappa, float(self.delta), float(self.beta_m),
+                X, M, R, F, start, theta, kappa, float(self.delta), float(self.beta_m),
                 self.association == "trajectory", max_age, self.ageing == "transitions",
                 float(self.adapt), float(self.stall), float(self.neighbour_ageing),
                 self._W, self._adj, self._adj_edge, self._degree, self._ends, self._eid,

@@ -32,9 +32,15 @@ def block_at(grid, x, y):
     return grid[r, c]
 
 
+#: What :func:`move` did: the whole motor, through a teleporter, part of it (a slide along
+#: a wall), or nothing (a wall both ways).
+MOVED, TELEPORTED, SLID, STOPPED = 0, 1, 2, 3
+
+
 @numba.njit(cache=True)
 def move(grid, exits, pos, motor, out):
-    """Move from ``pos`` by ``motor`` into ``out``; returns 1 if teleported, else 0.
+    """Move from ``pos`` by ``motor`` into ``out``; returns MOVED, TELEPORTED, SLID or
+    STOPPED.
 
     A destination in a free block is taken as is; in a teleporter block the agent
     lands at that teleporter's exit; in a wall the move slides along the wall
@@ -48,17 +54,17 @@ def move(grid, exits, pos, motor, out):
         if b == FREE:
             out[0] = tx
             out[1] = ty
-            return 0
+            return MOVED if k == 0 else SLID
         if b == TELEPORTER:
             H = grid.shape[0]
             r = H - 1 - math.floor(ty)
             c = math.floor(tx)
             out[0] = exits[r, c, 0]
             out[1] = exits[r, c, 1]
-            return 1
+            return TELEPORTED
     out[0] = pos[0]
     out[1] = pos[1]
-    return 0
+    return STOPPED
 
 
 @numba.njit(cache=True)
@@ -116,7 +122,7 @@ def sense(grid, pos, sensor, scale, out):
 
 @numba.njit(cache=True)
 def explore_kernel(grid, exits, pos, heading, step_length, p, sensor, scale, noise, rng,
-                   failed_moves, sensors, motors, positions):
+                   failed_moves, sensors, motors, positions, failed):
     """Random exploration (section III): fill ``sensors``, ``motors``, ``positions``.
 
     Each step the heading changes to a uniformly random angle with probability
@@ -124,7 +130,8 @@ def explore_kernel(grid, exits, pos, heading, step_length, p, sensor, scale, noi
     The step of length ``step_length`` is then taken (through a teleporter if it
     ends in one). ``motors[t]`` is the step that led to ``positions[t]``. With
     ``failed_moves``, a step that would end in a wall is tried: it is a row of its own
-    (the motor tried, the robot where it stood), and the heading is then redrawn.
+    (the motor tried, the robot where it stood, ``failed[t]`` True), and the heading is
+    then redrawn.
     Returns the final heading; ``pos`` is updated in place.
     """
     n = sensors.shape[0]
@@ -150,6 +157,7 @@ def explore_kernel(grid, exits, pos, heading, step_length, p, sensor, scale, noi
                 break
         motors[t, 0] = mx
         motors[t, 1] = my
+        failed[t] = tries > 0
         if tries == 0:  # the step is taken
             move(grid, exits, pos, motors[t], new)
             pos[0] = new[0]

@@ -159,7 +159,9 @@ class MazeEnv:
         return self._observe(), {"position": self.position}
 
     def step(self, motor: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Move by ``motor``; returns ``(obs, reward, terminated, truncated, info)``."""
+        """Move by ``motor``; returns ``(obs, reward, terminated, truncated, info)``, ``info``
+        holding ``position``, ``teleported`` and ``blocked`` (a wall took some or all of the
+        motor: the robot slid along it or did not move)."""
         if not math.isfinite(self._pos[0]):
             raise RuntimeError("call reset() before step()")
         motor = np.array(motor, dtype=float)  # a copy: clip_motor shortens it in place
@@ -167,9 +169,12 @@ class MazeEnv:
             raise ValueError(f"motor must be 2 finite numbers, got {motor!r}")
         clip_motor(motor, self.max_step)
         new = np.empty(2)
-        teleported = _kernels.move(self.maze.grid, self.maze.exits, self._pos, motor, new)
+        done = _kernels.move(self.maze.grid, self.maze.exits, self._pos, motor, new)
         self._pos = new
-        info = {"position": self.position, "teleported": bool(teleported)}
+        # blocked: the wall took some or all of the motor (a slide, or no move at all), as a
+        # bumper would tell the robot
+        info = {"position": self.position, "teleported": done == _kernels.TELEPORTED,
+                "blocked": done in (_kernels.SLID, _kernels.STOPPED)}
         return self._observe(), 0.0, False, False, info
 
     def observe(self, position: ArrayLike) -> np.ndarray:
@@ -201,12 +206,16 @@ class Trajectory:
         True where an episode starts (only row 0 of a fresh exploration).
     positions : ndarray, shape (n, 2)
         The true position after each step.
+    failed : ndarray of bool, shape (n,)
+        True on a failed move (``explore(..., failed_moves=True)``): the step was tried
+        into a wall and the robot stayed.
     """
 
     sensors: np.ndarray
     motors: np.ndarray
     resets: np.ndarray
     positions: np.ndarray
+    failed: np.ndarray
 
 
 def explore(
@@ -300,9 +309,11 @@ def explore(
     _kernels.sense(maze.grid, pos, code, distance_scale, sensors[0])
     if noise > 0:
         sensors[0] += noise * rng.standard_normal(d)
+    failed = np.zeros(n_steps, dtype=bool)
     _kernels.explore_kernel(maze.grid, maze.exits, pos, heading, step_length, p, code,
                             distance_scale, noise, rng, bool(failed_moves), sensors[1:],
-                            motors[1:], positions[1:])
+                            motors[1:], positions[1:], failed[1:])
     resets = np.zeros(n_steps, dtype=bool)
     resets[0] = True
-    return Trajectory(sensors=sensors, motors=motors, resets=resets, positions=positions)
+    return Trajectory(sensors=sensors, motors=motors, resets=resets, positions=positions,
+                      failed=failed)
