@@ -23,7 +23,7 @@ from tgng.state import MAX_VALUE
 
 NDJSON_TYPES = frozenset({"application/x-ndjson", "application/ndjson", "application/jsonl"})
 JSON_TYPES = frozenset({"application/json"})
-_OBSERVATION_KEYS = frozenset({"sensor", "motor", "reset"})
+_OBSERVATION_KEYS = frozenset({"sensor", "motor", "reset", "failed"})
 _BATCH_KEYS = frozenset({"observations", "expected_steps"})
 # A body is checked against the observation limit before it is parsed, as parsing is what costs
 # memory (about 17 bytes of Python objects per byte of compact observations). First its size:
@@ -38,11 +38,13 @@ _NONBLANK_LINE = re.compile(rb"^[ \t\r\x0b\x0c]*[^ \t\r\n\x0b\x0c]", re.M)
 @dataclass(frozen=True)
 class ParsedStream:
     """A validated stream: row t is ``sensors[t]``, reached by ``motors[t]``; ``resets[t]`` starts
-    an episode. ``motor_missing[t]`` marks rows whose motor was null (zeros in ``motors``)."""
+    an episode, ``failed[t]`` marks a motor that failed. ``motor_missing[t]`` marks rows whose
+    motor was null (zeros in ``motors``)."""
 
     sensors: np.ndarray
     motors: np.ndarray
     resets: np.ndarray
+    failed: np.ndarray
     motor_missing: np.ndarray
     expected_steps: int | None
     lines: list[int]
@@ -181,7 +183,7 @@ def parse_stream(
     arrays = _fast_arrays(items, sensor_dim, motor_dim)
     if arrays is None:  # something is wrong: find the first bad line, with its message
         arrays = _checked_arrays(numbered, sensor_dim, motor_dim)
-    sensors, motors, resets, missing = arrays
+    sensors, motors, resets, failed, missing = arrays
     # A motor may be null only where there is no previous reading to have moved from.
     bad = np.nonzero(missing & ~resets)[0]
     bad = bad[bad > 0]
@@ -189,7 +191,7 @@ def parse_stream(
         t = int(bad[0])
         raise _bad("motor is required unless reset is true", numbered[t][0], t)
     return ParsedStream(
-        sensors, motors, resets, missing, expected_steps, [line for line, _ in numbered]
+        sensors, motors, resets, failed, missing, expected_steps, [line for line, _ in numbered]
     )
 
 
@@ -198,7 +200,7 @@ _NUMBER_TYPES = frozenset({int, float})
 
 def _fast_arrays(
     items: list[Any], d: int, m: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """The stream's arrays by whole-batch checks (the common, valid case), or None if any check
     fails; :func:`_checked_arrays` then finds the line."""
     n = len(items)
@@ -208,7 +210,8 @@ def _fast_arrays(
         sens = [o["sensor"] for o in items]
         mots = [o.get("motor") for o in items]
         resets = [o.get("reset", False) for o in items]
-        if not all(type(r) is bool for r in resets):
+        failed = [o.get("failed", False) for o in items]
+        if not all(type(r) is bool for r in chain(resets, failed)):
             return None
         if not all(type(x) is list and len(x) == d for x in sens):
             return None
@@ -229,17 +232,18 @@ def _fast_arrays(
     missing = np.fromiter((x is None for x in mots), dtype=bool, count=n)
     motors = np.zeros((n, m))
     motors[~missing] = given
-    return sensors, motors, np.array(resets, dtype=bool), missing
+    return sensors, motors, np.array(resets, dtype=bool), np.array(failed, dtype=bool), missing
 
 
 def _checked_arrays(
     numbered: list[tuple[int, Any]], d: int, m: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The stream's arrays, checked one observation at a time (raises on the first bad line)."""
     n = len(numbered)
     sensors = np.empty((n, d), dtype=np.float64)
     motors = np.zeros((n, m), dtype=np.float64)
     resets = np.zeros(n, dtype=bool)
+    failed = np.zeros(n, dtype=bool)
     missing = np.zeros(n, dtype=bool)
     for t, (line, obj) in enumerate(numbered):
         if not isinstance(obj, dict):
@@ -254,10 +258,14 @@ def _checked_arrays(
         if type(reset) is not bool:
             raise _bad("reset must be true or false", line, t)
         resets[t] = reset
+        fail = obj.get("failed", False)
+        if type(fail) is not bool:
+            raise _bad("failed must be true or false", line, t)
+        failed[t] = fail
         motor = obj.get("motor")
         if motor is None:
             missing[t] = True
         else:
             motors[t] = _vector(motor, m, "motor", line, t)
-    return sensors, motors, resets, missing
+    return sensors, motors, resets, failed, missing
 

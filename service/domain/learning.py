@@ -89,7 +89,8 @@ def learn(
         if model is None:
             model = TGNG.from_state(store.load_state(session, row))
         try:
-            model.partial_fit(stream.sensors, stream.motors, resets=stream.resets)
+            model.partial_fit(stream.sensors, stream.motors, resets=stream.resets,
+                              failed=stream.failed)
             state = model.get_state().validate()
         except (InvalidInput, InvalidState) as exc:
             raise InvalidObservation(str(exc)) from exc

@@ -112,6 +112,13 @@ class Observation(_Body):
     reset: bool = Field(
         False, description="Start a new episode: no edge from the previous reading."
     )
+    failed: bool = Field(
+        False,
+        description="The motor failed, in full or in part (a bumper, a slide along a wall): a "
+        "failed move however the reading changed, which no edge learns from and which "
+        "weakens the edges the motor contradicts (the learner's stall rule). Ignored at a "
+        "reset, with a zero motor, or where the map's stall is 0.",
+    )
 
 
 class ObservationBatch(_Body):

@@ -46,3 +46,21 @@ def test_failed_moves_streamed_reroute_plan_and_act(client: TestClient) -> None:
     nodes, motor = _plan_and_act(client, map_id)
     assert (nodes, motor) == _library(11)
     assert nodes == [0, 3, 2, 1] and motor == [0.0, 1.0]  # round the other way
+
+
+def test_a_move_reported_failed_reroutes_however_the_reading_changed(client: TestClient) -> None:
+    # the two pushes at (0, 0) now slide along the wall by 0.15 (the reading changes by more
+    # than stall times the median change, so stall alone does not see them) and say so
+    slid = [{"sensor": [0.0, 0.15 * k], "motor": [1.0, 0.0], "failed": True} for k in (1, 2)]
+    unsaid = [{k: v for k, v in o.items() if k != "failed"} for o in slid]
+    plans = []
+    for pushes in (unsaid, slid):
+        map_id = new_map(client, "sliding", **PARAMS)
+        _ingest(client, map_id, 0, 9)
+        r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": pushes})
+        assert r.status_code == 200, r.text
+        p = client.post(f"/v1/maps/{map_id}/plan",
+                        json={"start": {"node": 0}, "goal": {"node": 1}})
+        assert p.status_code == 200, p.text
+        plans.append(p.json()["nodes"])
+    assert plans == [[0, 1], [0, 3, 2, 1]]

@@ -81,6 +81,7 @@ def test_ndjson_equals_json(client: TestClient) -> None:
         ({"sensor": [1.0, 2.0], "motor": [0, 0, 0]}, 422, "invalid_observation"),
         ({"sensor": [1.0, 2.0], "motor": None}, 422, "invalid_observation"),
         ({"sensor": [1.0, 2.0], "motor": [0, 0], "reset": 1}, 422, "invalid_observation"),
+        ({"sensor": [1.0, 2.0], "motor": [0, 0], "failed": "yes"}, 422, "invalid_observation"),
         ({"sensor": [1.0, 2.0], "motor": [0, 0], "speed": 3}, 422, "invalid_observation"),
         ({"motor": [0, 0]}, 422, "invalid_observation"),
         ([1.0, 2.0], 422, "invalid_observation"),
