@@ -239,3 +239,9 @@ def test_env_step_says_when_a_wall_took_some_or_all_of_the_motor():
     assert info["blocked"] and info["position"].tolist() == [3.0, 3.5]
     *_, info = env.step([0.25, 0.9])  # slides along it
     assert info["blocked"] and info["position"].tolist() == [3.25, 3.5]
+    env.reset(options={"position": (1.5, 3.5)})  # next to the teleporter at row 1, column 0
+    *_, info = env.step([-0.6, 0.8])  # into the wall above, sliding into the teleporter
+    assert info["blocked"] and info["teleported"]
+    env.reset(options={"position": (1.5, 3.5)})
+    *_, info = env.step([-0.6, 0.0])  # into the teleporter itself
+    assert not info["blocked"] and info["teleported"]

@@ -32,15 +32,14 @@ def block_at(grid, x, y):
     return grid[r, c]
 
 
-#: What :func:`move` did: the whole motor, through a teleporter, part of it (a slide along
-#: a wall), or nothing (a wall both ways).
-MOVED, TELEPORTED, SLID, STOPPED = 0, 1, 2, 3
+#: What :func:`move` did, as bits: the agent went through a teleporter; a wall took some or
+#: all of the motor (it slid along the wall, or did not move). 0: the whole motor, no teleport.
+TELEPORTED, BLOCKED = 1, 2
 
 
 @numba.njit(cache=True)
 def move(grid, exits, pos, motor, out):
-    """Move from ``pos`` by ``motor`` into ``out``; returns MOVED, TELEPORTED, SLID or
-    STOPPED.
+    """Move from ``pos`` by ``motor`` into ``out``; returns the bits TELEPORTED and BLOCKED.
 
     A destination in a free block is taken as is; in a teleporter block the agent
     lands at that teleporter's exit; in a wall the move slides along the wall
@@ -51,20 +50,21 @@ def move(grid, exits, pos, motor, out):
         tx = pos[0] + candidates[k][0]
         ty = pos[1] + candidates[k][1]
         b = block_at(grid, tx, ty)
+        blocked = BLOCKED if k > 0 else 0
         if b == FREE:
             out[0] = tx
             out[1] = ty
-            return MOVED if k == 0 else SLID
+            return blocked
         if b == TELEPORTER:
             H = grid.shape[0]
             r = H - 1 - math.floor(ty)
             c = math.floor(tx)
             out[0] = exits[r, c, 0]
             out[1] = exits[r, c, 1]
-            return TELEPORTED
+            return TELEPORTED | blocked
     out[0] = pos[0]
     out[1] = pos[1]
-    return STOPPED
+    return BLOCKED
 
 
 @numba.njit(cache=True)

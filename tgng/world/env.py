@@ -173,8 +173,8 @@ class MazeEnv:
         self._pos = new
         # blocked: the wall took some or all of the motor (a slide, or no move at all), as a
         # bumper would tell the robot
-        info = {"position": self.position, "teleported": done == _kernels.TELEPORTED,
-                "blocked": done in (_kernels.SLID, _kernels.STOPPED)}
+        info = {"position": self.position, "teleported": bool(done & _kernels.TELEPORTED),
+                "blocked": bool(done & _kernels.BLOCKED)}
         return self._observe(), 0.0, False, False, info
 
     def observe(self, position: ArrayLike) -> np.ndarray:
