@@ -27,9 +27,9 @@ _OBSERVATION_KEYS = frozenset({"sensor", "motor", "reset", "failed"})
 _BATCH_KEYS = frozenset({"observations", "expected_steps"})
 # A body is checked against the observation limit before it is parsed, as parsing is what costs
 # memory (about 17 bytes of Python objects per byte of compact observations). First its size:
-# the bytes an observation may take, generously (at full precision, a 2-D map's take 40% of
-# this compact, 85% indented by 4).
-BODY_BYTES_PER_OBSERVATION = 128
+# the bytes an observation may take, generously (at full precision and with both flags, a 2-D
+# map's take 39% of this compact, 86% indented by 4).
+BODY_BYTES_PER_OBSERVATION = 160
 BODY_BYTES_PER_VALUE = 48
 # The start of a line that holds something other than whitespace (bytes.strip's whitespace).
 _NONBLANK_LINE = re.compile(rb"^[ \t\r\x0b\x0c]*[^ \t\r\n\x0b\x0c]", re.M)
@@ -114,9 +114,9 @@ def max_body_bytes(sensor_dim: int, motor_dim: int, max_observations: int) -> in
 
 def max_structure(sensor_dim: int, motor_dim: int, max_observations: int) -> int:
     """The largest :func:`structure` of a body of ``max_observations`` observations: each an
-    object of two arrays (d + m + 1 commas, one more between observations, 3 containers), in a
-    batch object with an array and expected_steps."""
-    return 5 + max_observations * (sensor_dim + motor_dim + 1 + 2 * 3)
+    object of two arrays and two flags (d + m + 2 commas, one more between observations, 3
+    containers), in a batch object with an array and expected_steps."""
+    return 5 + max_observations * (sensor_dim + motor_dim + 2 + 2 * 3)
 
 
 def structure(body: bytes) -> int:

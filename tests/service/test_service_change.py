@@ -64,3 +64,9 @@ def test_a_move_reported_failed_reroutes_however_the_reading_changed(client: Tes
         assert p.status_code == 200, p.text
         plans.append(p.json()["nodes"])
     assert plans == [[0, 1], [0, 3, 2, 1]]
+    # as the library learns the same stream with the same reports
+    sensors = np.array(X[:9] + [o["sensor"] for o in slid])
+    motors = np.array([m or [0.0, 0.0] for m in M[:9]] + [o["motor"] for o in slid])
+    failed = np.arange(len(sensors)) >= 9
+    graph = TGNG(**PARAMS).partial_fit(sensors, motors, failed=failed).graph()
+    assert plan(graph, 0, 1).nodes == plans[1]

@@ -461,7 +461,8 @@ def test_an_ingest_of_too_many_values_is_refused_unparsed(
     """Under the size bound, but more values than max_observations observations can hold."""
     compact = b'{"sensor":[0,0],"motor":[0,0]}'
     many = [compact] * (6 * settings.max_observations)
-    one_long = [b'{"sensor":[' + b",".join([b"0"] * 12 * settings.max_observations) + b"]}"]
+    values = ingest.max_structure(2, 2, settings.max_observations) + 1
+    one_long = [b'{"sensor":[' + b",".join([b"0"] * values) + b"]}"]
     for items in (many, one_long):
         if media == "json":
             body, headers = b'{"observations":[' + b",".join(items) + b"]}", JSON
@@ -495,13 +496,16 @@ def test_blank_lines_do_not_count(client: TestClient, settings: Any) -> None:
 
 
 def test_a_full_ingest_fits_the_size_bound(client: TestClient, settings: Any) -> None:
-    """max_observations observations, pretty-printed at full precision, are not refused."""
+    """max_observations observations, pretty-printed at full precision with every field, are
+    not refused."""
     map_id = new_map(client)
     rng = np.random.default_rng(1)
     sensors = -rng.uniform(0, 1, (settings.max_observations, 2)) / 7
-    obs = [{"sensor": s.tolist(), "motor": (s / 3).tolist(), "reset": False} for s in sensors]
+    obs = [{"sensor": s.tolist(), "motor": (s / 3).tolist(), "reset": False, "failed": False}
+           for s in sensors]
     body = json.dumps({"observations": obs, "expected_steps": 0}, indent=4).encode()
     assert len(body) <= ingest.max_body_bytes(2, 2, settings.max_observations)
+    assert ingest.structure(body) <= ingest.max_structure(2, 2, settings.max_observations)
     r = client.post(f"/v1/maps/{map_id}/observations", content=body, headers=JSON)
     assert r.status_code == 200, r.text
 

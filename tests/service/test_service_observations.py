@@ -253,3 +253,16 @@ def test_dimensions_follow_the_map(client: TestClient) -> None:
     )
     assert_problem(r, 422, "invalid_observation")
     assert np.isclose(client.get(f"/v1/maps/{map_id}").json()["steps"], 2)
+
+
+@pytest.mark.parametrize("encoding", ["json", "ndjson"])
+def test_a_failed_flag_that_is_not_a_boolean_is_named(client: TestClient, encoding: str) -> None:
+    map_id = new_map(client)
+    obs = [{"sensor": [0.0, 0.0], "motor": None, "reset": True},
+           {"sensor": [0.0, 0.0], "motor": [1.0, 0.0], "failed": 1}]
+    if encoding == "json":
+        r = client.post(f"/v1/maps/{map_id}/observations", json={"observations": obs})
+    else:
+        r = client.post(f"/v1/maps/{map_id}/observations", content=ndjson(obs), headers=NDJSON)
+    problem = assert_problem(r, 422, "invalid_observation")
+    assert "failed must be true or false" in problem["detail"] and problem["line"] == 2
