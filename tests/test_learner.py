@@ -486,6 +486,20 @@ def test_a_move_the_robot_reports_failed_is_a_failed_move_whatever_the_input_did
         TGNG(**params).partial_fit(X, M, failed=flag[:-1])
 
 
+def test_reported_failures_learn_the_same_in_one_call_or_in_pieces():
+    # a stream long enough for the arrays to grow several times, failed moves reported
+    traj = explore("maze", 6_000, seed=3, failed_moves=True)
+    whole = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets, traj.failed)
+    part = TGNG()
+    for lo in range(0, 6_000, 97):
+        hi = min(lo + 97, 6_000)
+        part.partial_fit(traj.sensors[lo:hi], traj.motors[lo:hi], traj.resets[lo:hi],
+                         traj.failed[lo:hi])
+    assert whole.n_nodes_ > 256 and traj.failed.sum() > 500
+    assert part.experience_.tolist() == whole.experience_.tolist()
+    assert part.age_.tolist() == whole.age_.tolist()
+
+
 def _chain(nu: float, max_age: int | None, rows: list[float]) -> TGNG:
     """Nodes A, B, C at 0, 1, 2 (1-D, inserted in that order: edges A-B and B-C), then the
     readings ``rows`` from a fresh episode (the first of them a reset)."""

@@ -198,12 +198,13 @@ def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, d
                     motor, max_age, cand):
     """A failed move from node ``u`` (the ``stall`` rule).
 
-    The motor ``motor`` was executed at ``u`` and the input did not change, so the out-edges
-    of ``u`` whose mean motor vector points the same way (cosine >= BLOCKED_COS) are
-    contradicted: their experience in that direction is halved (exp_uv <- BLOCKED_KEEP
-    exp_uv), and a direction left with less than one traversal is forgotten (exp_uv <- 0,
-    mv_uv <- 0), so that the planner stops using it and the next real traversal starts its
-    average afresh (eq. 2, first case). The other direction and the edge itself are kept.
+    The motor ``motor`` was executed at ``u`` and failed (the input did not change, or the
+    robot said so), so the out-edges of ``u`` whose mean motor vector points the same way
+    (cosine >= BLOCKED_COS) are contradicted: their experience in that direction is halved
+    (exp_uv <- BLOCKED_KEEP exp_uv), and a direction left with less than one traversal is
+    forgotten (exp_uv <- 0, mv_uv <- 0), so that the planner stops using it and the next
+    real traversal starts its average afresh (eq. 2, first case). The other direction and
+    the edge itself are kept.
 
     The wall is also next to ``u``'s neighbours, whose cells it may have cut down to
     slivers that seldom win: each neighbour's edges (but those to ``u``) age by one, as
@@ -242,7 +243,7 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
           W, adj, adj_edge, degree, ends, eid, exp, mv, age, counts, scalars, prev, prev_x,
           node_dirty, edge_dirty, cand, delta_d,
           index_min, h, gnext, gcell, hkeys, hhead, gint):
-    """Learn rows ``start..`` of (X, M, R); return (rows consumed, stop code).
+    """Learn rows ``start..`` of (X, M, R, F); return (rows consumed, stop code).
 
     ``theta`` is the insertion threshold; if ``auto_kappa`` > 0 the threshold is
     instead ``auto_kappa`` times the running median of the change of sensory input
@@ -256,8 +257,8 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
     running median change, under a non-zero motor, as a failed move
     (:func:`_forget_blocked`), as is a row that ``F`` marks (a failed move the robot
     reports; not on a reset row, without a motor or with ``stall`` 0); such steps are left
-    out of the median,
-    age no edge of the winner (the robot did not move through its cell) and teach no edge.
+    out of the median, age no edge of the winner (the motor did not take the robot where it
+    led) and teach no edge.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of
@@ -362,7 +363,7 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
             node_dirty[s1] |= CHANGED
             if gint[2] == 1 and not grid_move(W, s1, h, gnext, gcell, hkeys, hhead, gint):
                 gint[2] = 0
-        # GNG step 4, ageing: not on a failed move, where the robot stood still
+        # GNG step 4, ageing: not on a failed move, whose motor did not take the robot on
         if not reset and not blocked and (s1 != s2 or not age_transitions):
             _age_edges(ends, exp, age, edge_dirty, adj, adj_edge, degree, s1, max_age)
             node_dirty[s1] |= AGED  # every edge of s1 changed: one flag, not one per edge

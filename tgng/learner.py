@@ -102,7 +102,7 @@ class TGNG:
         whose motor is non-zero but whose input changed by less than ``stall`` times the
         running median change of the input (steps that change it) is a failed move, say
         into a passage that has closed. Such a step teaches no edge and ages none of the
-        winner's (the robot did not move through its cell). Against the winner's
+        winner's (the motor did not take the robot on). Against the winner's
         out-edges whose mean motor vector points within 45 degrees of that motor it is
         evidence, not proof (a cell beside a wall may hold readings the motor leads on
         from): their experience in that direction is halved, and a direction left with
@@ -118,8 +118,11 @@ class TGNG:
         sometimes changes less than :math:`\rho` times the median, so :math:`\rho`
         is kept small: .02 (chosen on training layouts, docs/robustness.md, section 7)
         costs nothing measurable at x,y noise :math:`\sigma` = .3, where .1 loses 3
-        pairs of 72. 0 turns this off (the paper's edges only grow, and are forgotten
-        only by ageing).
+        pairs of 72. A robot that knows when a move failed (a bumper, a slide along a
+        wall) says so with ``failed`` (``partial_fit``, or an observation's field in the
+        service), which noise does not hide. 0
+        turns this off, reported failures included (the paper's edges only grow, and are
+        forgotten only by ageing).
     neighbour_ageing : float, default 0.0
         :math:`\nu`, neighbour ageing, for a world that changes: on each step that ages
         the winner's edges (GNG step 4), the edges of each of the winner's neighbours
