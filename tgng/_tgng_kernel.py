@@ -309,22 +309,19 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
         # they are a minority of steps, whatever their size.
         th = theta
         blocked = False
-        if F[t] and not reset and stall > 0.0:
-            # A failed move the robot reports (a bumper, a slide along a wall), whatever the
-            # input did: the motor pushed and was not (all) executed.
-            push = 0.0
+        push = 0.0  # |motor|^2, where the failed-move rule is on
+        if stall > 0.0 and not reset:
             for k in range(M.shape[1]):
                 push += M[t, k] * M[t, k]
-            blocked = push > 0.0
+            # A failed move the robot reports (a bumper, a slide along a wall), whatever the
+            # input did: the motor pushed and was not (all) executed.
+            blocked = F[t] and push > 0.0
         if (auto_kappa > 0.0 or stall > 0.0) and not reset:
             step = 0.0
             for k in range(x.shape[0]):
                 u = x[k] - prev_x[k]
                 step += u * u
             if stall > 0.0 and scalars[2] > 0.0 and not blocked:
-                push = 0.0
-                for k in range(M.shape[1]):
-                    push += M[t, k] * M[t, k]
                 # A failed move: the motor pushed, the input (almost) did not change.
                 blocked = push > 0.0 and math.sqrt(step) < stall * scalars[1]
             if step > 0.0 and not blocked:
