@@ -26,6 +26,15 @@ AGEING = ("steps", "transitions")
 MAX_CONFIDENCE = 100.0
 
 
+def _row_flags(flags: ArrayLike | None, n: int, name: str) -> np.ndarray:
+    """A per-row flag array of ``n`` booleans (all False if ``flags`` is None)."""
+    out = (np.zeros(n, dtype=np.bool_) if flags is None
+           else np.ascontiguousarray(flags, dtype=np.bool_))
+    if out.shape != (n,):
+        raise InvalidInput(f"{name} must have shape ({n},), got {out.shape}")
+    return out
+
+
 class TGNG:
     r"""Time-growing neural gas: a sensorimotor map learned from a stream.
 
@@ -396,14 +405,7 @@ class TGNG:
                 f"motors must be a 2-D array with one row per reading ({X.shape[0]}), "
                 f"got shape {M.shape}"
             )
-        R = (np.zeros(X.shape[0], dtype=np.bool_) if resets is None
-             else np.ascontiguousarray(resets, dtype=np.bool_))
-        if R.shape != (X.shape[0],):
-            raise InvalidInput(f"resets must have shape ({X.shape[0]},), got {R.shape}")
-        F = (np.zeros(X.shape[0], dtype=np.bool_) if failed is None
-             else np.ascontiguousarray(failed, dtype=np.bool_))
-        if F.shape != (X.shape[0],):
-            raise InvalidInput(f"failed must have shape ({X.shape[0]},), got {F.shape}")
+        R, F = _row_flags(resets, X.shape[0], "resets"), _row_flags(failed, X.shape[0], "failed")
         if not np.all(np.isfinite(X)):
             raise InvalidInput("sensors contain NaN or infinity")
         if not np.all(np.isfinite(M)):

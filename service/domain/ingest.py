@@ -254,14 +254,8 @@ def _checked_arrays(
         if "sensor" not in obj:
             raise _bad("sensor is required", line, t)
         sensors[t] = _vector(obj["sensor"], d, "sensor", line, t)
-        reset = obj.get("reset", False)
-        if type(reset) is not bool:
-            raise _bad("reset must be true or false", line, t)
-        resets[t] = reset
-        fail = obj.get("failed", False)
-        if type(fail) is not bool:
-            raise _bad("failed must be true or false", line, t)
-        failed[t] = fail
+        resets[t] = _flag(obj, "reset", line, t)
+        failed[t] = _flag(obj, "failed", line, t)
         motor = obj.get("motor")
         if motor is None:
             missing[t] = True
@@ -269,3 +263,10 @@ def _checked_arrays(
             motors[t] = _vector(motor, m, "motor", line, t)
     return sensors, motors, resets, failed, missing
 
+
+def _flag(obj: dict[str, Any], name: str, line: int, t: int) -> bool:
+    """The boolean field ``name`` of an observation (False when absent)."""
+    value = obj.get(name, False)
+    if type(value) is not bool:
+        raise _bad(f"{name} must be true or false", line, t)
+    return value
