@@ -70,7 +70,36 @@ def test_crosses_by_the_line_between_nodes_or_a_teleport():
     assert crosses(graph, [0, 2], maze, [(1, 2)])  # a hop over it
     assert not crosses(graph, [0, 1], maze, [(1, 3)])
     assert not crosses(graph, [2, 3], maze, [(5, 5)])  # a long hop far from it
-    assert crosses(graph, [2, 3], maze, [(1, 4)])  # a long hop starting next to it
+    # no teleporter explains the long hop from (1, 3) to (5, 7): its line is tested
+    assert crosses(graph, [2, 3], maze, [(3, 5)])
+
+
+#: Two teleporter pairs: A joins the blocks in front of (2, 1) and (1, 6), B those in front
+#: of (3, 1) and (5, 5); A's (2, 1) is diagonal to the block in front of B's (3, 1).
+TWO_PAIRS = """\
+#########
+#.....A##
+#A#######
+#B......#
+#####.###
+#####B###
+#########
+"""
+
+
+def test_a_teleport_crosses_only_by_a_pair_taken_away():
+    maze = Maze.from_text(TWO_PAIRS, name="two pairs")
+    centre = maze.block_center
+    nodes = np.array([centre(1, 1), centre(1, 5), centre(3, 2), centre(4, 5), centre(3, 6)])
+    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [2, 3], [2, 4]], np.ones((3, 2)),
+                                         np.zeros((3, 2, 2)))
+    pair_a = [(2, 1), (1, 6)]
+    assert crosses(graph, [0, 1], maze, pair_a)  # by A, which is gone
+    assert crosses(graph, [1, 0], maze, pair_a)  # either way
+    # by B, which is still there, though it starts 1.41 blocks from A's (2, 1)
+    assert not crosses(graph, [2, 3], maze, pair_a)
+    assert not crosses(graph, [2, 3], maze, [(3, 4)])  # a teleport is not judged by its line
+    assert crosses(graph, [2, 4], maze, [(3, 4)])  # a long hop no pair explains is
 
 
 def test_a_plan_that_touches_a_sliver_at_the_wall_and_turns_back_does_not_cross():
@@ -122,3 +151,4 @@ def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streame
     monkeypatch.setattr(tgng.change, "run_changes", fake)
     assert main(["experiment", "change", "--mazes", "maze", "--out", str(tmp_path), *flag]) == 0
     assert seen["failed_moves"] is streamed
+

@@ -175,25 +175,31 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
             blocks: Sequence[tuple[int, int]]) -> bool:
     """Whether a planned path (x,y prototypes) goes through any of ``blocks``.
 
-    A hop longer than 2 blocks (a teleport) that starts within 1.5 blocks of one's centre
-    uses a teleporter that is gone. Otherwise the path's nodes inside the blocks are left
-    out (a node whose cell a new wall cut down to a sliver stands for readings at the
-    wall's face, which the robot still reaches), and the path crosses if the straight line
-    between two consecutive nodes left, tested every ``CROSS_STEP`` blocks, passes
-    through one of the blocks; a teleport hop (two nodes left that were consecutive on the
-    path, more than 2 blocks apart) is judged by the first rule alone.
+    A hop longer than 2 blocks whose ends lie within 1.5 blocks of the two teleporters of
+    one of ``maze``'s pairs is a teleport by that pair (entering one teleporter puts the
+    robot at the centre of the block in front of the other): it crosses if both of the
+    pair's blocks are among ``blocks`` (a pair taken away), and is not judged otherwise.
+    For the other hops, the path's nodes inside the blocks are left out (a node whose cell
+    a new wall cut down to a sliver stands for readings at the wall's face, which the robot
+    still reaches), and the path crosses if the straight line between two consecutive
+    nodes left, tested every ``CROSS_STEP`` blocks, passes through one of the blocks.
     """
     targets = {tuple(b) for b in blocks}
-    centres = np.array([maze.block_center(*b) for b in targets])
     pts = graph.nodes[np.asarray(path, dtype=np.int64)]
     hops = np.hypot(*(pts[1:] - pts[:-1]).T)
-    for a, length in zip(pts[:-1], hops, strict=True):
-        if length > 2.0 and np.min(np.hypot(*(centres - a).T)) <= 1.5:
+    teleport = np.zeros(len(hops), dtype=bool)
+    for pair in maze.pairs:
+        ends = np.array([maze.block_center(*b) for b in pair])
+        near = [np.hypot(*(pts - c).T) <= 1.5 for c in ends]
+        # a hop from beside one teleporter of the pair to beside the other, either way
+        by_pair = (hops > 2.0) & ((near[0][:-1] & near[1][1:]) | (near[1][:-1] & near[0][1:]))
+        if by_pair.any() and all(tuple(b) in targets for b in pair):
             return True
+        teleport |= by_pair
     kept = [i for i, p in enumerate(pts) if maze.block_of(*p) not in targets]
     for i, j in zip(kept[:-1], kept[1:], strict=True):
-        if j == i + 1 and hops[i] > 2.0:
-            continue  # a teleport, judged above
+        if j == i + 1 and teleport[i]:
+            continue  # a teleport by a pair still there
         a, b = pts[i], pts[j]
         n = max(2, math.ceil(float(np.hypot(*(b - a))) / CROSS_STEP) + 1)
         if any(maze.block_of(*(a + f * (b - a))) in targets for f in np.linspace(0.0, 1.0, n)):
