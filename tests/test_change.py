@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import tgng.change
-from tgng.change import busiest_pair, busiest_passage, crosses, run_change
+from tgng.change import busiest_pair, busiest_passage, crosses, drive_learning, run_change
 from tgng.cli import main
+from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import plan
@@ -152,3 +153,25 @@ def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streame
     assert main(["experiment", "change", "--mazes", "maze", "--out", str(tmp_path), *flag]) == 0
     assert seen["failed_moves"] is streamed
 
+
+def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():
+    # a walk along the top corridor, rightwards only: no node has a traversed way back left,
+    # so the goal (the walk's first node) has no activation at the walk's last node
+    y = CORRIDOR_MAZE.block_center(1, 1)[1]
+    xs = np.arange(1.5, 7.51, 0.25)
+    walk = np.c_[xs, np.full_like(xs, y)]
+    model = TGNG(theta=0.4).fit(walk, np.vstack([[0.0, 0.0], np.diff(walk, axis=0)]))
+    graph = model.graph()
+    goal, start = graph.nearest(walk[0]), graph.nearest(walk[-1])
+    with pytest.raises(NoPath):
+        plan(graph, start, goal)
+
+    def drive(seed: int) -> dict:
+        copy = TGNG.from_state(model.get_state())
+        return drive_learning(copy, CORRIDOR_MAZE, walk[-1], goal, max_steps=500, seed=seed)
+
+    run = drive(1)
+    assert run["success"] and 0 < run["steps"] < 500  # random steps taught it a way back
+    assert run["bumps"].shape == (run["blocked"], 2)
+    again = drive(1)
+    assert again["steps"] == run["steps"] and np.array_equal(again["bumps"], run["bumps"])

@@ -167,6 +167,9 @@ def busiest_pair(maze: Maze, locations: np.ndarray | None = None) -> int:
     return order[0]
 
 
+#: A failed move bumped into what is gone if the robot stood within this many blocks of the
+#: centre of a gone block (the robot at a block's face is .5 from its centre, .71 at a corner).
+BUMP_NEAR = 1.0
 #: Spacing, in blocks, of the points at which :func:`crosses` tests a hop.
 CROSS_STEP = 0.05
 
@@ -209,22 +212,27 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
 
 def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
                    max_steps: int, step_length: float = STEP_LENGTH,
-                   mode: str = "weighted") -> dict[str, Any]:
+                   mode: str = "weighted",
+                   seed: int | Sequence[int] | np.random.Generator | None = None
+                   ) -> dict[str, Any]:
     """Drive from position ``start`` to node ``goal`` in closed loop, learning every step.
 
     Each reading and the motor that led to it are streamed into ``model``, its failed moves
     marked as a robot with a bumper would (``failed``: the wall took some or all of the
     motor, a slide along it included), and the goal field is recomputed whenever the map
     gains a node or a traversable direction, or loses one: the closed loop of a robot that
-    keeps its map up to date while it acts. Returns ``success``, ``steps`` and ``blocked``
-    (the failed moves).
+    keeps its map up to date while it acts. Where the map knows no way on from the robot's
+    node, the robot takes a step of random heading (``seed``). Returns ``success``,
+    ``steps``, ``blocked`` (the number of failed moves) and ``bumps`` (the robot's position
+    after each, shape (blocked, 2)).
     """
+    rng = np.random.default_rng(seed)
     env = MazeEnv(maze, max_step=step_length)
     obs, _ = env.reset(options={"position": tuple(start)})
     m = model.motors_.shape[2]
     model.partial_fit(obs[None], np.zeros((1, m)), np.ones(1, dtype=bool))
     signature: tuple[int, int] | None = None
-    blocked = 0
+    bumps: list[np.ndarray] = []
     graph = field = None
     for step in range(max_steps + 1):
         now = (model.n_nodes_, int(np.count_nonzero(model.experience_ > 0)))
@@ -234,14 +242,28 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
         assert graph is not None and field is not None
         node = graph.nearest(obs)
         if node == goal:
-            return {"success": True, "steps": step, "blocked": blocked}
-        if step == max_steps or not field.activation[node] > 0:
+            return _driven(True, step, bumps)
+        if step == max_steps:
             break
-        motor = control_motor(graph, field.activation, node, mode)
+        if field.activation[node] > 0:
+            motor = control_motor(graph, field.activation, node, mode)
+        else:
+            # The map knows no way on from here, say from a node just grown at the robot's
+            # reading (its edges have no traversal yet): a step of random heading, as the
+            # exploring robot makes, until the robot is at a node with a way to the goal.
+            heading = rng.uniform(0.0, 2.0 * math.pi)
+            motor = step_length * np.array([math.cos(heading), math.sin(heading)])
         obs, _, _, _, info = env.step(motor)
-        blocked += info["blocked"]
+        if info["blocked"]:
+            bumps.append(np.array(info["position"], dtype=np.float64))
         model.partial_fit(obs[None], motor[None], failed=[info["blocked"]])
-    return {"success": False, "steps": step, "blocked": blocked}
+    return _driven(False, step, bumps)
+
+
+def _driven(success: bool, steps: int, bumps: list[np.ndarray]) -> dict[str, Any]:
+    """drive_learning's result."""
+    return {"success": success, "steps": steps, "blocked": len(bumps),
+            "bumps": np.array(bumps, dtype=np.float64).reshape(-1, 2)}
 
 
 def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
@@ -261,7 +283,9 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     reachable in the changed maze. With ``drive``, each pair whose plan (on the map learned
     before the change) crossed what is gone is then driven with :func:`drive_learning` on a
     copy of the map at 0 further steps, and the row ``further = "driven"`` records how many
-    reached their goal, and how many of their plans from the start still cross afterwards.
+    reached their goal, how many of their plans from the start still cross afterwards
+    (``still_crossing``), and how many of those after a drive that never bumped into what
+    is gone (``still_unbumped``: its closed loop went another way).
 
     Returns
     -------
@@ -295,7 +319,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     if drive:
         rows.append({**base, "further": "driven",
                      **_drive_crossing(model, maze, changed, locations, gone, limit,
-                                       step_length)})
+                                       step_length, seed)})
     last = traj.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     more = explore(changed, max(further) + 1, step_length=step_length,
@@ -311,16 +335,19 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
 
 
 def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
-                    gone: list[tuple[int, int]], limit: int,
-                    step_length: float) -> dict[str, Any]:
-    """Drive (learning) each pair whose plan crossed what is gone; count successes and the
-    plans from the pair's start that still cross afterwards."""
+                    gone: list[tuple[int, int]], limit: int, step_length: float,
+                    seed: int) -> dict[str, Any]:
+    """Drive (learning) each pair whose plan crossed what is gone; count successes, the
+    plans from the pair's start that still cross afterwards, and how many of those come
+    after a drive that never bumped into what is gone (its closed loop took another way,
+    so the map had no failed attempt to learn from)."""
     graph = model.graph()
+    centres = np.array([maze.block_center(*b) for b in gone])
     readings = [MazeEnv(maze).observe(loc) for loc in locations]
     nodes = [graph.nearest(r) for r in readings]
     reachable = changed.components()
     state = model.get_state()
-    tried = reached = still = 0
+    tried = reached = still = unbumped = 0
     for s, start in enumerate(nodes):
         for g, goal in enumerate(nodes):
             if s == g or reachable[changed.block_of(*locations[s])] != reachable[
@@ -335,16 +362,19 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
             tried += 1
             copy = TGNG.from_state(state)
             run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
-                                 step_length=step_length)
+                                 step_length=step_length, seed=[seed, 2, s, g])
             reached += run["success"]
             after = copy.graph()
             try:
                 again = plan(after, after.nearest(readings[s]), goal).nodes
-                still += crosses(after, again, maze, gone)
             except NoPath:
-                pass
+                continue
+            if crosses(after, again, maze, gone):
+                still += 1
+                gaps = np.hypot(*(run["bumps"][:, None, :] - centres[None, :, :]).T)
+                unbumped += not np.any(gaps <= BUMP_NEAR)
     return {"success": reached, "pairs": tried, "still_crossing": still,
-            "nodes": graph.n_nodes, "edges": model.n_edges_}
+            "still_unbumped": unbumped, "nodes": graph.n_nodes, "edges": model.n_edges_}
 
 
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
@@ -381,7 +411,8 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
     for row in rows:
         groups.setdefault((row["layout"], row["change"]), []).append(row)
     columns = ["before", *sorted({r["further"] for r in rows if isinstance(r["further"], int)})]
-    head = ["layout", "change", *[str(c) for c in columns], "driven", "still crossing"]
+    head = ["layout", "change", *[str(c) for c in columns], "driven",
+            "still crossing (no bump)"]
     lines = [head]
     for (layout, change), group in groups.items():
         cells = [layout, change]
@@ -391,7 +422,8 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
                          f"{np.mean([r['pairs'] for r in sel]):.0f}")
         driven = [r for r in group if r["further"] == "driven"]
         cells.append(f"{sum(r['success'] for r in driven)}/{sum(r['pairs'] for r in driven)}")
-        cells.append(str(sum(r["still_crossing"] for r in driven)))
+        cells.append(f"{sum(r['still_crossing'] for r in driven)} "
+                     f"({sum(r['still_unbumped'] for r in driven)})")
         lines.append(cells)
     widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True))
