@@ -468,8 +468,13 @@ def test_a_move_the_robot_reports_failed_is_a_failed_move_whatever_the_input_did
     unseen = TGNG(**params).partial_fit(X, M)
     pushed = _pushed(1)
     assert seen.experience_.tolist() == pushed.experience_.tolist()
-    assert seen.age_.tolist() == pushed.age_.tolist()
     assert unseen.experience_.tolist() != pushed.experience_.tolist()
+    # the reading moved, so the robot may not stand at node 1's cell: the neighbours' edges
+    # do not age (the push that left the input as it was aged node 2's edge to 3 by one)
+    edges = {tuple(sorted(e)): i for i, e in enumerate(seen.edges_.tolist())}
+    e23 = edges[(2, 3)]
+    assert seen.age_.tolist() == _pushed(0).age_.tolist()
+    assert pushed.age_[e23] == seen.age_[e23] + 1
     # with any stall (but 0, the rule off), and in fit as in partial_fit
     small = TGNG(**{**params, "stall": 1e-9}).fit(X, M, None, flag)
     assert small.experience_.tolist() == pushed.experience_.tolist()

@@ -195,7 +195,7 @@ BLOCKED_KEEP = 0.5
 
 @numba.njit(cache=True)
 def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
-                    motor, max_age, cand):
+                    motor, max_age, cand, stood):
     """A failed move from node ``u`` (the ``stall`` rule).
 
     The motor ``motor`` was executed at ``u`` and failed (the input did not change, or the
@@ -206,11 +206,15 @@ def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, d
     real traversal starts its average afresh (eq. 2, first case). The other direction and
     the edge itself are kept.
 
-    The wall is also next to ``u``'s neighbours, whose cells it may have cut down to
-    slivers that seldom win: each neighbour's edges (but those to ``u``) age by one, as
-    if it had won a step without taking them (GNG step 4), so that an edge through the
-    wall between such slivers ages out with the failed pushes of the robot beside them.
-    ``cand`` is scratch of length >= degree[u].
+    If the input confirms that the robot stood still (``stood``: it changed by less than
+    ``stall`` times the median), the robot is at ``u``'s cell, and the wall is next to
+    ``u``'s neighbours too, whose cells it may have cut down to slivers that seldom win:
+    each neighbour's edges (but those to ``u``) age by one, as if it had won a step without
+    taking them (GNG step 4), so that an edge through the wall between such slivers ages out
+    with the failed pushes of the robot beside them. A failure only the robot reports (its
+    reading moved: a slide along the wall, or noise) does not age them: with noisy readings
+    ``u`` is only one of the nodes round the robot, and ageing the neighbours of the wrong
+    node removes edges the robot still takes. ``cand`` is scratch of length >= degree[u].
     """
     norm_m = 0.0
     for k in range(motor.shape[0]):
@@ -233,8 +237,9 @@ def _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, d
                 for k in range(motor.shape[0]):
                     mv[e, side, k] = 0.0
             edge_dirty[e] = 1
-    _age_neighbours(ends, exp, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
-                    max_age, 1.0, cand)
+    if stood:
+        _age_neighbours(ends, exp, age, edge_dirty, node_dirty, adj, adj_edge, degree, u,
+                        max_age, 1.0, cand)
 
 
 @numba.njit(cache=True)
@@ -309,6 +314,7 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
         # they are a minority of steps, whatever their size.
         th = theta
         blocked = False
+        stood = False  # the input confirms a failed move: the robot stood still
         push = 0.0  # |motor|^2, where the failed-move rule is on
         if stall > 0.0 and not reset:
             for k in range(M.shape[1]):
@@ -321,9 +327,10 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
             for k in range(x.shape[0]):
                 u = x[k] - prev_x[k]
                 step += u * u
-            if stall > 0.0 and scalars[2] > 0.0 and not blocked:
+            if stall > 0.0 and scalars[2] > 0.0:
                 # A failed move: the motor pushed, the input (almost) did not change.
-                blocked = push > 0.0 and math.sqrt(step) < stall * scalars[1]
+                stood = push > 0.0 and math.sqrt(step) < stall * scalars[1]
+                blocked = blocked or stood
             if step > 0.0 and not blocked:
                 # Running median m of |dx| over the steps that change, by stochastic
                 # approximation (Robbins-Monro) in log space:
@@ -379,7 +386,7 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
                                 s1, max_age, neighbour_ageing, cand)
         if blocked and s2 >= 0:
             _forget_blocked(ends, exp, mv, age, edge_dirty, node_dirty, adj, adj_edge, degree,
-                            s2, M[t], max_age, cand)
+                            s2, M[t], max_age, cand, stood)
         if not reset and s1 != s2 and not blocked:  # a failed move teaches no edge
             motor = M[t]
             if not trajectory:

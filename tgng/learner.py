@@ -117,11 +117,15 @@ class TGNG:
         from): their experience in that direction is halved, and a direction left with
         less than one traversal is forgotten (:math:`exp_{uv} \leftarrow 0`), so that
         after a few pushes plans stop crossing where the world no longer lets the robot
-        through, and a later traversal relearns the edge from scratch. The wall is next
-        to the winner's neighbours too, whose cells it may have cut down to slivers that
-        seldom win: their edges (but those to the winner) age by one step (GNG step 4),
-        so that an edge through the wall between such slivers ages out with the failed
-        pushes beside it. Noise-free, a failed move changes the input by exactly 0 and a
+        through, and a later traversal relearns the edge from scratch. Where the input
+        confirms that the robot stood still (it changed by less than :math:`\rho` times
+        the median), the wall is next to the winner's neighbours too, whose cells it may
+        have cut down to slivers that seldom win: their edges (but those to the winner)
+        age by one step (GNG step 4), so that an edge through the wall between such
+        slivers ages out with the failed pushes beside it. A failure only the robot
+        reports (its reading moved: a slide along the wall, or noise) does not age them,
+        as with noisy readings the winner is only one of the nodes round the robot.
+        Noise-free, a failed move changes the input by exactly 0 and a
         real one by a step, so any small :math:`\rho` finds the first and never the
         second; with noise a failed move cannot be told from a step and a real move
         sometimes changes less than :math:`\rho` times the median, so :math:`\rho`
