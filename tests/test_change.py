@@ -135,14 +135,19 @@ def test_run_change_scores_only_reachable_pairs_and_is_reproducible():
     assert all(0 <= r["success"] <= r["pairs"] for r in rows)
     assert rows[0]["pairs"] == 72
     assert rows == run_change(CORRIDOR_MAZE, **kwargs)
+    # with sensor noise, while exploring, driving and scoring: reproducible too
+    noisy = run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
+    assert noisy == run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
+    assert [(r["nodes"], r["edges"]) for r in noisy] != [(r["nodes"], r["edges"]) for r in rows]
 
 
 CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
 
 
-@pytest.mark.parametrize(("flag", "streamed"), [([], True), (["--no-failed-moves"], False)])
-def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streamed, monkeypatch,
-                                                                   tmp_path, capsys):
+@pytest.mark.parametrize(("flag", "streamed", "noise"), [
+    ([], True, 0.0), (["--no-failed-moves"], False, 0.0), (["--noise", "0.2"], True, 0.2)])
+def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streamed, noise,
+                                                                   monkeypatch, tmp_path):
     seen = {}
 
     def fake(layouts, **kwargs):
@@ -152,6 +157,7 @@ def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streame
     monkeypatch.setattr(tgng.change, "run_changes", fake)
     assert main(["experiment", "change", "--mazes", "maze", "--out", str(tmp_path), *flag]) == 0
     assert seen["failed_moves"] is streamed
+    assert seen["noise"] == noise
 
 
 def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():

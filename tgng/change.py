@@ -212,7 +212,7 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
 
 def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
                    max_steps: int, step_length: float = STEP_LENGTH,
-                   mode: str = "weighted",
+                   mode: str = "weighted", noise: float = 0.0,
                    seed: int | Sequence[int] | np.random.Generator | None = None
                    ) -> dict[str, Any]:
     """Drive from position ``start`` to node ``goal`` in closed loop, learning every step.
@@ -222,13 +222,16 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     motor, a slide along it included), and the goal field is recomputed whenever the map
     gains a node or a traversable direction, or loses one: the closed loop of a robot that
     keeps its map up to date while it acts. Where the map knows no way on from the robot's
-    node, the robot takes a step of random heading (``seed``). Returns ``success``,
+    node, the robot takes a step of random heading. ``noise`` is the x,y sensor noise of the
+    readings; ``seed`` seeds the random steps and the noise. Returns ``success``,
     ``steps``, ``blocked`` (the number of failed moves) and ``bumps`` (the robot's position
     after each, shape (blocked, 2)).
     """
     rng = np.random.default_rng(seed)
-    env = MazeEnv(maze, max_step=step_length)
-    obs, _ = env.reset(options={"position": tuple(start)})
+    env = MazeEnv(maze, max_step=step_length, noise=noise)
+    # the noise draws from a child of rng, so the random steps are the same with and without
+    noise_seed = int(rng.spawn(1)[0].integers(2**63))
+    obs, _ = env.reset(seed=noise_seed, options={"position": tuple(start)})
     m = model.motors_.shape[2]
     model.partial_fit(obs[None], np.zeros((1, m)), np.ones(1, dtype=bool))
     signature: tuple[int, int] | None = None
@@ -269,9 +272,11 @@ def _driven(success: bool, steps: int, bumps: list[np.ndarray]) -> dict[str, Any
 def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
                steps: int = 100_000, further: Sequence[int] = FURTHER,
                learner: dict[str, Any] | None = None, step_length: float = STEP_LENGTH,
-               drive: bool = True, failed_moves: bool = True) -> list[dict[str, Any]]:
+               drive: bool = True, failed_moves: bool = True,
+               noise: float = 0.0) -> list[dict[str, Any]]:
     """Learn ``steps`` readings, change the maze, keep exploring; score after each of
-    ``further`` further steps (x,y sensors).
+    ``further`` further steps (x,y sensors, with Gaussian ``noise`` of that standard
+    deviation, in blocks, while exploring, driving and scoring, as ``tgng evaluate``).
 
     With ``failed_moves`` (the default) the exploring robot streams its failed moves,
     before the change and after it (:func:`tgng.world.explore`), and marks them as failed
@@ -305,26 +310,27 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         gone = list(maze.pairs[pair])
         changed = maze.changed(remove_pairs=[pair])
     limit = step_limit(step_length)
-    traj = explore(maze, steps, step_length=step_length, seed=seed, failed_moves=failed_moves)
+    traj = explore(maze, steps, step_length=step_length, seed=seed, failed_moves=failed_moves,
+                   noise=noise)
     model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets, traj.failed)
     base = {"layout": maze.name, "change": change, "gone": [list(b) for b in gone],
             "seed": seed, "steps": steps}
 
     def score(m: TGNG, where: Maze) -> dict[str, Any]:
         s = score_map(m.graph(), where, locations=locations, max_steps=limit,
-                      max_step=step_length, n_edges=m.n_edges_, seed=seed)
+                      max_step=step_length, n_edges=m.n_edges_, seed=seed, noise=noise)
         return {"success": s.success, "pairs": s.pairs, "nodes": s.nodes, "edges": s.edges}
 
     rows = [{**base, "further": "before", **score(model, maze)}]
     if drive:
         rows.append({**base, "further": "driven",
                      **_drive_crossing(model, maze, changed, locations, gone, limit,
-                                       step_length, seed)})
+                                       step_length, seed, noise)})
     last = traj.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     more = explore(changed, max(further) + 1, step_length=step_length,
                    seed=np.random.default_rng([seed, 1]), start=start,
-                   failed_moves=failed_moves)
+                   failed_moves=failed_moves, noise=noise)
     done = 0
     for k in sorted(further):
         model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],
@@ -336,7 +342,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
 
 def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
                     gone: list[tuple[int, int]], limit: int, step_length: float,
-                    seed: int) -> dict[str, Any]:
+                    seed: int, noise: float) -> dict[str, Any]:
     """Drive (learning) each pair whose plan crossed what is gone; count successes, the
     plans from the pair's start that still cross afterwards, and how many of those come
     after a drive that never bumped into what is gone (its closed loop took another way,
@@ -362,7 +368,7 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
             tried += 1
             copy = TGNG.from_state(state)
             run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
-                                 step_length=step_length, seed=[seed, 2, s, g])
+                                 step_length=step_length, noise=noise, seed=[seed, 2, s, g])
             reached += run["success"]
             after = copy.graph()
             try:
@@ -379,8 +385,8 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
 
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 learner: dict[str, Any] | None = None, steps: int = 100_000,
-                further: Sequence[int] = FURTHER,
-                failed_moves: bool = True) -> list[dict[str, Any]]:
+                further: Sequence[int] = FURTHER, failed_moves: bool = True,
+                noise: float = 0.0) -> list[dict[str, Any]]:
     """:func:`run_change` for every layout, seed and change it allows (a passage closes on
     every layout; a teleporter pair goes where there is one), ``jobs`` in parallel."""
     tasks = []
@@ -392,7 +398,7 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
             tasks += [(layout, change, seed) for seed in range(seeds)]
 
     options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner,
-                               "failed_moves": failed_moves}
+                               "failed_moves": failed_moves, "noise": noise}
     if jobs <= 1:
         return [row for layout, change, seed in tasks
                 for row in run_change(layout, seed=seed, change=change, **options)]

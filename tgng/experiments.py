@@ -608,7 +608,7 @@ def cmd_change(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = change.run_changes(layouts, seeds=args.seeds, jobs=args.jobs, learner=dict(args.set),
                               steps=max(1, round(100_000 * args.scale)),
-                              failed_moves=not args.no_failed_moves)
+                              failed_moves=not args.no_failed_moves, noise=args.noise)
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, "change")
     with open(base + ".json", "w") as fh:
@@ -669,6 +669,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 _scale = number(0)  # a finite number > 0, with a readable message otherwise
+_noise = number(0, low_closed=True)  # a finite number >= 0
 
 
 def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
@@ -728,4 +729,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     c.add_argument("--no-failed-moves", action="store_true",
                    help="explore as the paper's robot, which never tries a step into a wall "
                         "(default: the robot streams its failed moves)")
+    c.add_argument("--noise", type=_noise, default=0.0, metavar="SIGMA",
+                   help="x,y sensor noise (blocks) while exploring, driving and scoring "
+                        "(default: 0)")
     p.set_defaults(func=cmd_experiment)
