@@ -5,13 +5,21 @@ import numpy as np
 import pytest
 
 import tgng.change
-from tgng.change import busiest_pair, busiest_passage, crosses, drive_learning, run_change
+from tgng.change import (
+    BUMP_NEAR,
+    _bumped,
+    busiest_pair,
+    busiest_passage,
+    crosses,
+    drive_learning,
+    run_change,
+)
 from tgng.cli import main
 from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import plan
-from tgng.world import WALL, Maze
+from tgng.world import FREE, WALL, Maze
 
 #: A square loop walked both ways, then two pushes (+1, 0) at node 0 that change nothing.
 LOOP_X = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0], [0.0, 1.0],
@@ -101,6 +109,10 @@ def test_a_teleport_crosses_only_by_a_pair_taken_away():
     assert not crosses(graph, [2, 3], maze, pair_a)
     assert not crosses(graph, [2, 3], maze, [(3, 4)])  # a teleport is not judged by its line
     assert crosses(graph, [2, 4], maze, [(3, 4)])  # a long hop no pair explains is
+    assert not crosses(graph, [], maze, pair_a) and not crosses(graph, [0], maze, pair_a)
+    # the teleport lands on a node inside a closed block, left out: the line from the node
+    # before the teleport to the one after it spans the teleport and is not tested
+    assert not crosses(graph, [2, 3, 4], maze, [(4, 5), (3, 4)])
 
 
 def test_a_plan_that_touches_a_sliver_at_the_wall_and_turns_back_does_not_cross():
@@ -135,10 +147,26 @@ def test_run_change_scores_only_reachable_pairs_and_is_reproducible():
     assert all(0 <= r["success"] <= r["pairs"] for r in rows)
     assert rows[0]["pairs"] == 72
     assert rows == run_change(CORRIDOR_MAZE, **kwargs)
-    # with sensor noise, while exploring, driving and scoring: reproducible too
+    driven = rows[1]
+    assert 0 <= driven["still_unbumped"] <= driven["still_crossing"] <= driven["pairs"]
+
+
+def test_run_change_with_noise_is_reproducible_and_noisy_everywhere(monkeypatch):
+    kwargs = {"seed": 0, "change": "close", "steps": 3000, "further": (0, 500)}
+    seen: dict[str, set[float]] = {"explore": set(), "drive": set(), "score": set()}
+
+    def spy(name, fn):
+        def wrapped(*args, **kw):
+            seen[name].add(kw.get("noise", 0.0))
+            return fn(*args, **kw)
+        return wrapped
+
+    for name, attr in (("explore", "explore"), ("drive", "drive_learning"),
+                       ("score", "score_map")):
+        monkeypatch.setattr(tgng.change, attr, spy(name, getattr(tgng.change, attr)))
     noisy = run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
+    assert seen == {"explore": {0.2}, "drive": {0.2}, "score": {0.2}}
     assert noisy == run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
-    assert [(r["nodes"], r["edges"]) for r in noisy] != [(r["nodes"], r["edges"]) for r in rows]
 
 
 CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
@@ -146,8 +174,8 @@ CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
 
 @pytest.mark.parametrize(("flag", "streamed", "noise"), [
     ([], True, 0.0), (["--no-failed-moves"], False, 0.0), (["--noise", "0.2"], True, 0.2)])
-def test_experiment_change_streams_failed_moves_unless_told_not_to(flag, streamed, noise,
-                                                                   monkeypatch, tmp_path):
+def test_experiment_change_passes_failed_moves_and_noise(flag, streamed, noise, monkeypatch,
+                                                        tmp_path):
     seen = {}
 
     def fake(layouts, **kwargs):
@@ -178,6 +206,16 @@ def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():
 
     run = drive(1)
     assert run["success"] and 0 < run["steps"] < 500  # random steps taught it a way back
-    assert run["bumps"].shape == (run["blocked"], 2)
+    # the random steps met walls; each failed move left the robot in a free block
+    assert run["blocked"] > 0 and run["bumps"].shape == (run["blocked"], 2)
+    assert all(CORRIDOR_MAZE.grid[CORRIDOR_MAZE.block_of(*pos)] == FREE for pos in run["bumps"])
     again = drive(1)
     assert again["steps"] == run["steps"] and np.array_equal(again["bumps"], run["bumps"])
+
+
+def test_a_drive_bumped_into_what_is_gone_if_a_failed_move_was_near_a_gone_block():
+    centres = np.array([[1.5, 1.5], [9.5, 1.5]])
+    assert not _bumped(np.empty((0, 2)), centres)  # no failed move at all
+    assert _bumped(np.array([[5.0, 5.0], [2.0, 1.5]]), centres)  # .5 from the first
+    assert _bumped(np.array([[9.5, 1.5 + BUMP_NEAR]]), centres)  # at the limit
+    assert not _bumped(np.array([[5.0, 1.5], [9.5, 3.0]]), centres)  # too far from both

@@ -475,6 +475,11 @@ def test_a_move_the_robot_reports_failed_is_a_failed_move_whatever_the_input_did
     e23 = edges[(2, 3)]
     assert seen.age_.tolist() == _pushed(0).age_.tolist()
     assert pushed.age_[e23] == seen.age_[e23] + 1
+    # reported where the input stood still, it is the whole rule, as stall alone finds it
+    still = np.array([*X[:-1], X[-2]])
+    told = TGNG(**params).partial_fit(still, M, failed=flag)
+    assert told.age_.tolist() == pushed.age_.tolist()
+    assert told.experience_.tolist() == pushed.experience_.tolist()
     # with any stall (but 0, the rule off), and in fit as in partial_fit
     small = TGNG(**{**params, "stall": 1e-9}).fit(X, M, None, flag)
     assert small.experience_.tolist() == pushed.experience_.tolist()

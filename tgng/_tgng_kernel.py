@@ -263,7 +263,8 @@ def learn(X, M, R, F, start, theta, auto_kappa, delta, beta_m, trajectory, max_a
     (:func:`_forget_blocked`), as is a row that ``F`` marks (a failed move the robot
     reports; not on a reset row, without a motor or with ``stall`` 0); such steps are left
     out of the median, age no edge of the winner (the motor did not take the robot where it
-    led) and teach no edge.
+    led) and teach no edge, and only those whose input stood still (the ``stall`` test; not
+    before the median exists) age the edges of the winner's neighbours.
     ``cand``/``delta_d`` are scratch buffers of length max_degree + 2.
 
     From ``index_min`` nodes on (0: never) the winner search uses the grid of

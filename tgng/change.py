@@ -20,7 +20,8 @@ passage has closed finds out by bumping into it. Two mechanisms forget: GNG's ed
 (``max_age``: an edge whose ends keep winning without it being traversed is removed) and
 the learner's failed-move rule (``stall``: a motor that did not change the input halves
 the experience of the out-edges it contradicts, and ages the edges of the winner's
-neighbours). ``tgng experiment change`` runs it (docs/robustness.md, section 7).
+neighbours; a failure only the robot reports, whose reading moved, only halves).
+``tgng experiment change`` runs it (docs/robustness.md, section 7).
 """
 
 from __future__ import annotations
@@ -169,23 +170,32 @@ def busiest_pair(maze: Maze, locations: np.ndarray | None = None) -> int:
 
 #: A failed move bumped into what is gone if the robot stood within this many blocks of the
 #: centre of a gone block (the robot at a block's face is .5 from its centre, .71 at a corner).
+#: A slide along a side wall next to a closed block counts too, up to .87 blocks along it:
+#: the count errs towards drives that bumped, which is the stricter side for the target.
 BUMP_NEAR = 1.0
 #: Spacing, in blocks, of the points at which :func:`crosses` tests a hop.
 CROSS_STEP = 0.05
+#: A hop longer than this (blocks) may be a teleport ...
+TELEPORT_HOP = 2.0
+#: ... by a pair whose two teleporters lie within this many blocks of its two ends.
+TELEPORT_NEAR = 1.5
 
 
 def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
             blocks: Sequence[tuple[int, int]]) -> bool:
     """Whether a planned path (x,y prototypes) goes through any of ``blocks``.
 
-    A hop longer than 2 blocks whose ends lie within 1.5 blocks of the two teleporters of
-    one of ``maze``'s pairs is a teleport by that pair (entering one teleporter puts the
-    robot at the centre of the block in front of the other): it crosses if both of the
-    pair's blocks are among ``blocks`` (a pair taken away), and is not judged otherwise.
-    For the other hops, the path's nodes inside the blocks are left out (a node whose cell
-    a new wall cut down to a sliver stands for readings at the wall's face, which the robot
-    still reaches), and the path crosses if the straight line between two consecutive
-    nodes left, tested every ``CROSS_STEP`` blocks, passes through one of the blocks.
+    ``maze`` is the maze before the change, whose pairs still include any pair taken away.
+    A hop longer than ``TELEPORT_HOP`` blocks whose ends lie within ``TELEPORT_NEAR`` blocks
+    of the two teleporters of one of ``maze``'s pairs is a teleport by that pair (entering
+    one teleporter puts the robot at the centre of the block in front of the other): it
+    crosses if both of the pair's blocks are among ``blocks`` (a pair taken away), and is
+    not judged otherwise. For the other hops, the path's nodes inside the blocks are left
+    out (a node whose cell a new wall cut down to a sliver stands for readings at the
+    wall's face, which the robot still reaches), and the path crosses if the straight line
+    between two consecutive nodes left, tested every ``CROSS_STEP`` blocks, passes through
+    one of the blocks; a line that spans a teleport is not tested (the robot does not
+    travel it).
     """
     targets = {tuple(b) for b in blocks}
     pts = graph.nodes[np.asarray(path, dtype=np.int64)]
@@ -193,16 +203,17 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
     teleport = np.zeros(len(hops), dtype=bool)
     for pair in maze.pairs:
         ends = np.array([maze.block_center(*b) for b in pair])
-        near = [np.hypot(*(pts - c).T) <= 1.5 for c in ends]
+        near = [np.hypot(*(pts - c).T) <= TELEPORT_NEAR for c in ends]
         # a hop from beside one teleporter of the pair to beside the other, either way
-        by_pair = (hops > 2.0) & ((near[0][:-1] & near[1][1:]) | (near[1][:-1] & near[0][1:]))
+        by_pair = (hops > TELEPORT_HOP) & ((near[0][:-1] & near[1][1:])
+                                           | (near[1][:-1] & near[0][1:]))
         if by_pair.any() and all(tuple(b) in targets for b in pair):
             return True
         teleport |= by_pair
     kept = [i for i, p in enumerate(pts) if maze.block_of(*p) not in targets]
     for i, j in zip(kept[:-1], kept[1:], strict=True):
-        if j == i + 1 and teleport[i]:
-            continue  # a teleport by a pair still there
+        if teleport[i:j].any():
+            continue  # spans a teleport by a pair still there
         a, b = pts[i], pts[j]
         n = max(2, math.ceil(float(np.hypot(*(b - a))) / CROSS_STEP) + 1)
         if any(maze.block_of(*(a + f * (b - a))) in targets for f in np.linspace(0.0, 1.0, n)):
@@ -222,15 +233,40 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     motor, a slide along it included), and the goal field is recomputed whenever the map
     gains a node or a traversable direction, or loses one: the closed loop of a robot that
     keeps its map up to date while it acts. Where the map knows no way on from the robot's
-    node, the robot takes a step of random heading. ``noise`` is the x,y sensor noise of the
-    readings; ``seed`` seeds the random steps and the noise. Returns ``success``,
-    ``steps``, ``blocked`` (the number of failed moves) and ``bumps`` (the robot's position
-    after each, shape (blocked, 2)).
+    node, the robot takes a step of random heading.
+
+    Parameters
+    ----------
+    model : TGNG
+        The map, learning as the robot drives (changed in place).
+    maze : Maze
+        The world the robot drives in (x,y sensors).
+    start : ndarray, shape (2,)
+        The robot's start position.
+    goal : int
+        The goal node.
+    max_steps : int
+        Steps before the drive gives up.
+    step_length : float
+        The longest step, blocks.
+    mode : {"weighted", "best"}
+        Motor selection (:func:`tgng.controller.control_motor`).
+    noise : float
+        Standard deviation of the x,y sensor noise, blocks.
+    seed : int, sequence of int, Generator or None
+        Seeds the random steps and the noise (None: not reproducible). The noise draws from
+        a child of this generator (``spawn``), so the random steps are the same with and
+        without noise; a Generator passed in is advanced.
+
+    Returns
+    -------
+    dict
+        ``success``, ``steps``, ``blocked`` (the number of failed moves) and ``bumps`` (the
+        robot's position after each, shape (blocked, 2)).
     """
     rng = np.random.default_rng(seed)
     env = MazeEnv(maze, max_step=step_length, noise=noise)
-    # the noise draws from a child of rng, so the random steps are the same with and without
-    noise_seed = int(rng.spawn(1)[0].integers(2**63))
+    noise_seed = int(rng.spawn(1)[0].integers(2**63))  # a child: the steps stay the same
     obs, _ = env.reset(seed=noise_seed, options={"position": tuple(start)})
     m = model.motors_.shape[2]
     model.partial_fit(obs[None], np.zeros((1, m)), np.ones(1, dtype=bool))
@@ -295,8 +331,11 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     Returns
     -------
     list of dict
-        One row per entry of ``further`` (and the driven row): layout, change, seed,
-        ``further``, ``success``, ``pairs``, nodes, edges.
+        One row per entry of ``further`` (and the driven row): ``layout``, ``change``,
+        ``gone`` (the blocks closed or taken away), ``seed``, ``steps``, ``further``,
+        ``success``, ``pairs``, ``nodes``, ``edges``, and in the driven row
+        ``still_crossing`` and ``still_unbumped``. The pairs to drive, and the plans after,
+        start from the noiseless reading at each location, as ``score_map``'s goals do.
     """
     if change not in CHANGES:
         raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
@@ -377,10 +416,16 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
                 continue
             if crosses(after, again, maze, gone):
                 still += 1
-                gaps = np.hypot(*(run["bumps"][:, None, :] - centres[None, :, :]).T)
-                unbumped += not np.any(gaps <= BUMP_NEAR)
+                unbumped += not _bumped(run["bumps"], centres)
     return {"success": reached, "pairs": tried, "still_crossing": still,
             "still_unbumped": unbumped, "nodes": graph.n_nodes, "edges": model.n_edges_}
+
+
+def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
+    """Whether any failed move (positions ``bumps``, shape (k, 2)) was within ``BUMP_NEAR``
+    blocks of one of the gone blocks' ``centres`` (shape (c, 2))."""
+    gaps = np.linalg.norm(bumps[:, None, :] - centres[None, :, :], axis=-1)  # (k, c)
+    return bool(np.any(gaps <= BUMP_NEAR))
 
 
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
@@ -412,7 +457,9 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
 
 def format_changes(rows: Sequence[dict[str, Any]]) -> str:
     """A table: per layout and change, the mean success over seeds (out of the reachable
-    pairs) before, at each number of further steps, and of the driven pairs."""
+    pairs) before, at each number of further steps, and of the driven pairs; then the plans
+    still crossing after the driven runs, and in brackets how many of those came after a
+    drive that never bumped into what is gone."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault((row["layout"], row["change"]), []).append(row)

@@ -219,6 +219,7 @@ def maze(text: str) -> str:
 
 
 _positive_int = integer(1)  # the name tgng.experiments imports
+_noise = number(0, low_closed=True)  # a sensor noise: a finite number >= 0 (imported too)
 
 
 def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
@@ -249,7 +250,7 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=MODES, default="weighted",
                         help="motor selection at control: activity-weighted average or best edge "
                              "(default: weighted)")
-    parser.add_argument("--noise", type=number(0, low_closed=True), default=0.0,
+    parser.add_argument("--noise", type=_noise, default=0.0,
                         help="standard deviation of Gaussian sensor noise, sensor units "
                              "(default: 0)")
     parser.add_argument("--penalty", type=_penalty, action="append", default=[],

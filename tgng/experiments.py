@@ -30,6 +30,7 @@ from typing import Any, TextIO
 from tgng.cli import (
     PAPER_THETA,
     ArgumentParser,
+    _noise,
     _positive_int,
     add_learning_arguments,
     format_table,
@@ -669,7 +670,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 _scale = number(0)  # a finite number > 0, with a readable message otherwise
-_noise = number(0, low_closed=True)  # a finite number >= 0
 
 
 def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:

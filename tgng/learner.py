@@ -363,10 +363,12 @@ class TGNG:
         failed : array_like of bool, shape (n,), optional
             True where the robot knows that the motor ``motors[t]`` failed, in full or
             in part (a bumper, a slide along a wall): the step is a failed move whatever
-            the input did, as one that ``stall`` detects (see ``stall``), with any
-            ``stall`` > 0 (0 turns the rule off, these rows included). Rows that start an
-            episode or have a zero motor are not. Default: none; noisy readings hide a
-            failed move from ``stall``, not from this.
+            the input did, with any ``stall`` > 0 (0 turns the rule off, these rows
+            included). Where the input did not move, as for one that ``stall`` detects,
+            the whole rule applies; where it moved (a slide, noise), the contradicted
+            directions are halved but the neighbours' edges do not age (see ``stall``).
+            Rows that start an episode or have a zero motor are not failed moves.
+            Default: none; noisy readings hide a failed move from ``stall``, not from this.
 
         Returns
         -------
