@@ -68,13 +68,19 @@ def test_busiest_pair_needs_teleporters():
     assert 0 <= busiest_pair(Maze.load("teleport")) < len(Maze.load("teleport").pairs)
 
 
+def _graph(nodes: np.ndarray, edges: list[list[int]]) -> SensorimotorGraph:
+    """Prototypes ``nodes`` joined by ``edges``, each traversed once both ways, with no motor
+    (:func:`crosses` reads only the path's prototypes)."""
+    k = len(edges)
+    return SensorimotorGraph.from_edges(nodes, edges, np.ones((k, 2)), np.zeros((k, 2, 2)))
+
+
 def test_crosses_by_the_line_between_nodes_or_a_teleport():
     maze = Maze.from_text(CORRIDORS, name="loops")
     H = maze.shape[0]
     nodes = np.array([[1.5, H - 1 - 1 + 0.5], [2.5, H - 1 - 1 + 0.5], [3.5, H - 1 - 1 + 0.5],
                       [7.5, H - 1 - 5 + 0.5]])
-    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
-                                         np.zeros((3, 2, 2)))
+    graph = _graph(nodes, [[0, 1], [1, 2], [2, 3]])
     assert crosses(graph, [0, 1, 2], maze, [(1, 2)])  # through it, from (1, 1) to (1, 3)
     assert crosses(graph, [0, 2], maze, [(1, 2)])  # a hop over it
     assert not crosses(graph, [0, 1], maze, [(1, 3)])
@@ -100,8 +106,7 @@ def test_a_teleport_crosses_only_by_a_pair_taken_away():
     maze = Maze.from_text(TWO_PAIRS, name="two pairs")
     centre = maze.block_center
     nodes = np.array([centre(1, 1), centre(1, 5), centre(3, 2), centre(4, 5), centre(3, 6)])
-    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [2, 3], [2, 4]], np.ones((3, 2)),
-                                         np.zeros((3, 2, 2)))
+    graph = _graph(nodes, [[0, 1], [2, 3], [2, 4]])
     pair_a = [(2, 1), (1, 6)]
     assert crosses(graph, [0, 1], maze, pair_a)  # by A, which is gone
     assert crosses(graph, [1, 0], maze, pair_a)  # either way
@@ -121,8 +126,7 @@ def test_a_plan_that_touches_a_sliver_at_the_wall_and_turns_back_does_not_cross(
     maze = Maze.from_text(CORRIDORS, name="loops")
     y = maze.shape[0] - 1 - 1 + 0.5
     nodes = np.array([[1.5, y], [2.1, y], [1.6, y + 0.3], [3.5, y]])
-    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [1, 3]], np.ones((3, 2)),
-                                         np.zeros((3, 2, 2)))
+    graph = _graph(nodes, [[0, 1], [1, 2], [1, 3]])
     assert not crosses(graph, [0, 1, 2], maze, [(1, 2)])
     assert not crosses(graph, [0, 1], maze, [(1, 2)])  # a plan may end at the face, too
     assert crosses(graph, [0, 1, 3], maze, [(1, 2)])  # on through the wall to (1, 3)
@@ -134,8 +138,7 @@ def test_a_plan_through_a_wall_in_short_hops_crosses_however_far_apart_the_nodes
     maze = Maze.from_text(CORRIDORS, name="loops")
     y = maze.shape[0] - 1 - 1 + 0.5
     nodes = np.array([[1.3, y], [2.2, y], [2.8, y], [3.7, y]])
-    graph = SensorimotorGraph.from_edges(nodes, [[0, 1], [1, 2], [2, 3]], np.ones((3, 2)),
-                                         np.zeros((3, 2, 2)))
+    graph = _graph(nodes, [[0, 1], [1, 2], [2, 3]])
     assert crosses(graph, [0, 1, 2, 3], maze, [(1, 2)])
     assert not crosses(graph, [0, 1, 2, 3], maze, [(1, 4)])
 
