@@ -222,3 +222,31 @@ def test_a_drive_bumped_into_what_is_gone_if_a_failed_move_was_near_a_gone_block
     assert _bumped(np.array([[5.0, 5.0], [2.0, 1.5]]), centres)  # .5 from the first
     assert _bumped(np.array([[9.5, 1.5 + BUMP_NEAR]]), centres)  # at the limit
     assert not _bumped(np.array([[5.0, 1.5], [9.5, 3.0]]), centres)  # too far from both
+
+
+#: An open room; the row of blocks at y in [2, 3] closes after learning (``ROOM.changed``).
+ROOM = Maze.from_text("#######\n#.....#\n#.....#\n#.....#\n#.....#\n#######\n", name="room")
+
+
+def test_a_drive_that_bumps_follows_one_edge_so_that_its_pushes_contradict_it():
+    # from u two edges lead up to the goal, up-left and up-right (each traversed once); their
+    # weighted blend points straight up, within 45 degrees of neither
+    u, a, b, g = [3.5, 1.5], [1.5, 2.5], [5.5, 2.5], [3.5, 3.5]
+    x = np.array([u, a, g, u, b, g])
+    m = np.array([[0, 0], [-2, 1], [2, 1], [0, 0], [2, 1], [-2, 1]], dtype=float)
+    resets = np.array([True, False, False, True, False, False])
+    model = TGNG(theta=1.0, delta=1.0, max_age=None).fit(x, m, resets)
+    start, left, right, goal = (model.graph().nearest(np.array(p)) for p in (u, a, b, g))
+    assert plan(model.graph(), start, goal).nodes in ([start, left, goal], [start, right, goal])
+    row = [ROOM.block_of(col + 0.5, 2.5) for col in range(1, 6)]
+    closed = ROOM.changed(close=row)  # the goal is cut off: every push up fails
+    run = drive_learning(model, closed, np.array(u), goal, max_steps=20, seed=0)
+    assert not run["success"] and run["blocked"] > 0
+    # the robot pushed each edge's own motor into the new wall, so both were forgotten; the
+    # blend, pushed for ever, would have contradicted neither
+    ends = [tuple(e) for e in model.edges_]
+    for v in (left, right):
+        e = ends.index((start, v)) if (start, v) in ends else ends.index((v, start))
+        assert model.experience_[e, 0 if model.edges_[e, 0] == start else 1] == 0.0
+    with pytest.raises(NoPath):
+        plan(model.graph(), start, goal)

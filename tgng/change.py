@@ -233,7 +233,11 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     motor, a slide along it included), and the goal field is recomputed whenever the map
     gains a node or a traversable direction, or loses one: the closed loop of a robot that
     keeps its map up to date while it acts. Where the map knows no way on from the robot's
-    node, the robot takes a step of random heading.
+    node, the robot takes a step of random heading. After a failed move the next step follows
+    the best edge alone (``mode="best"`` for that step): next to a new wall the weighted
+    average of the edges toward the goal can point into the wall within 45 degrees of none
+    of them, so its failure contradicts no edge (the learner's ``stall`` rule) and the same
+    push would come back for ever; the best edge's motor, failing, contradicts that edge.
 
     Parameters
     ----------
@@ -250,7 +254,8 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     step_length : float
         The longest step, blocks.
     mode : {"weighted", "best"}
-        Motor selection (:func:`tgng.controller.control_motor`).
+        Motor selection (:func:`tgng.controller.control_motor`), but for the step after a
+        failed move, which is "best".
     noise : float
         Standard deviation of the x,y sensor noise, blocks.
     seed : int, sequence of int, Generator or None
@@ -273,6 +278,7 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     signature: tuple[int, int] | None = None
     bumps: list[np.ndarray] = []
     graph = field = None
+    failed = False
     for step in range(max_steps + 1):
         now = (model.n_nodes_, int(np.count_nonzero(model.experience_ > 0)))
         if now != signature:
@@ -285,7 +291,8 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
         if step == max_steps:
             break
         if field.activation[node] > 0:
-            motor = control_motor(graph, field.activation, node, mode)
+            # after a failed move, one edge's motor: its failure contradicts that edge
+            motor = control_motor(graph, field.activation, node, "best" if failed else mode)
         else:
             # The map knows no way on from here, say from a node just grown at the robot's
             # reading (its edges have no traversal yet): a step of random heading, as the
@@ -293,7 +300,8 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
             heading = rng.uniform(0.0, 2.0 * math.pi)
             motor = step_length * np.array([math.cos(heading), math.sin(heading)])
         obs, _, _, _, info = env.step(motor)
-        if info["blocked"]:
+        failed = bool(info["blocked"])
+        if failed:
             bumps.append(np.array(info["position"], dtype=np.float64))
         model.partial_fit(obs[None], motor[None], failed=[info["blocked"]])
     return _driven(False, step, bumps)
