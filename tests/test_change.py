@@ -12,6 +12,7 @@ from tgng.change import (
     busiest_passage,
     crosses,
     drive_learning,
+    format_changes,
     run_change,
 )
 from tgng.cli import main
@@ -172,13 +173,44 @@ def test_run_change_with_noise_is_reproducible_and_noisy_everywhere(monkeypatch)
     assert noisy == run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
 
 
+
+def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monkeypatch):
+    kwargs = {"seed": 0, "change": "close", "steps": 3000, "further": (0,)}
+    once = run_change(CORRIDOR_MAZE, **kwargs)[1]
+    assert once["still_by_drive"] == [once["still_crossing"]]
+    # faked: drives that leave the map as it was, and plans that all cross but the one after
+    # a pair's second drive
+    drives = []
+
+    def drive(model, maze, start, goal, **kw):
+        k = kw["seed"][1] - 2  # drive k of a pair has the seed [seed, 2 + k, s, g]
+        drives.append(k)
+        return {"success": k > 0, "steps": 1, "blocked": 0, "bumps": np.empty((0, 2))}
+
+    def crosses(*args):
+        last = drives.pop() if drives else None  # None: the plan before the pair's first drive
+        return last != 1
+
+    monkeypatch.setattr(tgng.change, "drive_learning", drive)
+    monkeypatch.setattr(tgng.change, "crosses", crosses)
+    rows = run_change(CORRIDOR_MAZE, **kwargs, drives=3)
+    driven = rows[1]
+    assert driven["pairs"] > once["pairs"]  # every pair with a plan "crossed"
+    assert driven["still_by_drive"] == [driven["pairs"], 0, 0]
+    assert driven["still_crossing"] == driven["still_unbumped"] == driven["pairs"]
+    assert driven["success"] == 0  # the first drive's success only: the later ones "arrive"
+    assert "after drives 2, 3" in format_changes(rows)
+    with pytest.raises(ValueError, match="drives"):
+        run_change(CORRIDOR_MAZE, **kwargs, drives=0)
+
 CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
 
 
-@pytest.mark.parametrize(("flag", "streamed", "noise"), [
-    ([], True, 0.0), (["--no-failed-moves"], False, 0.0), (["--noise", "0.2"], True, 0.2)])
-def test_experiment_change_passes_failed_moves_and_noise(flag, streamed, noise, monkeypatch,
-                                                        tmp_path):
+@pytest.mark.parametrize(("flag", "streamed", "noise", "drives"), [
+    ([], True, 0.0, 1), (["--no-failed-moves"], False, 0.0, 1),
+    (["--noise", "0.2"], True, 0.2, 1), (["--drives", "3"], True, 0.0, 3)])
+def test_experiment_change_passes_failed_moves_noise_and_drives(flag, streamed, noise, drives,
+                                                               monkeypatch, tmp_path):
     seen = {}
 
     def fake(layouts, **kwargs):
@@ -189,6 +221,7 @@ def test_experiment_change_passes_failed_moves_and_noise(flag, streamed, noise, 
     assert main(["experiment", "change", "--mazes", "maze", "--out", str(tmp_path), *flag]) == 0
     assert seen["failed_moves"] is streamed
     assert seen["noise"] == noise
+    assert seen["drives"] == drives
 
 
 def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():

@@ -317,7 +317,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
                steps: int = 100_000, further: Sequence[int] = FURTHER,
                learner: dict[str, Any] | None = None, step_length: float = STEP_LENGTH,
                drive: bool = True, failed_moves: bool = True,
-               noise: float = 0.0) -> list[dict[str, Any]]:
+               noise: float = 0.0, drives: int = 1) -> list[dict[str, Any]]:
     """Learn ``steps`` readings, change the maze, keep exploring; score after each of
     ``further`` further steps (x,y sensors, with Gaussian ``noise`` of that standard
     deviation, in blocks, while exploring, driving and scoring, as ``tgng evaluate``).
@@ -334,7 +334,10 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     copy of the map at 0 further steps, and the row ``further = "driven"`` records how many
     reached their goal, how many of their plans from the start still cross afterwards
     (``still_crossing``), and how many of those after a drive that never bumped into what
-    is gone (``still_unbumped``: its closed loop went another way).
+    is gone (``still_unbumped``: its closed loop went another way). With ``drives`` > 1 a
+    pair whose plan still crosses is driven again from its start, on the map the drives
+    before it left, up to ``drives`` times: ``still_by_drive[k]`` counts the plans still
+    crossing after drive k + 1 (``still_by_drive[0]`` is ``still_crossing``).
 
     Returns
     -------
@@ -342,11 +345,14 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         One row per entry of ``further`` (and the driven row): ``layout``, ``change``,
         ``gone`` (the blocks closed or taken away), ``seed``, ``steps``, ``further``,
         ``success``, ``pairs``, ``nodes``, ``edges``, and in the driven row
-        ``still_crossing`` and ``still_unbumped``. The pairs to drive, and the plans after,
-        start from the noiseless reading at each location, as ``score_map``'s goals do.
+        ``still_crossing``, ``still_unbumped`` and ``still_by_drive``. The pairs to drive,
+        and the plans after, start from the noiseless reading at each location, as
+        ``score_map``'s goals do.
     """
     if change not in CHANGES:
         raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
+    if drives < 1:
+        raise ValueError(f"drives must be >= 1, got {drives!r}")
     maze = _as_maze(layout)
     locations = maze.evaluation_locations()
     if change == "close":
@@ -372,7 +378,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     if drive:
         rows.append({**base, "further": "driven",
                      **_drive_crossing(model, maze, changed, locations, gone, limit,
-                                       step_length, seed, noise)})
+                                       step_length, seed, noise, drives)})
     last = traj.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     more = explore(changed, max(further) + 1, step_length=step_length,
@@ -389,18 +395,20 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
 
 def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
                     gone: list[tuple[int, int]], limit: int, step_length: float,
-                    seed: int, noise: float) -> dict[str, Any]:
+                    seed: int, noise: float, drives: int = 1) -> dict[str, Any]:
     """Drive (learning) each pair whose plan crossed what is gone; count successes, the
     plans from the pair's start that still cross afterwards, and how many of those come
     after a drive that never bumped into what is gone (its closed loop took another way,
-    so the map had no failed attempt to learn from)."""
+    so the map had no failed attempt to learn from); drive a pair whose plan still crosses
+    again, up to ``drives`` drives in all (successes and bumps: the first drive's)."""
     graph = model.graph()
     centres = np.array([maze.block_center(*b) for b in gone])
     readings = [MazeEnv(maze).observe(loc) for loc in locations]
     nodes = [graph.nearest(r) for r in readings]
     reachable = changed.components()
     state = model.get_state()
-    tried = reached = still = unbumped = 0
+    tried = reached = unbumped = 0
+    still = [0] * drives  # plans still crossing after each drive
     for s, start in enumerate(nodes):
         for g, goal in enumerate(nodes):
             if s == g or reachable[changed.block_of(*locations[s])] != reachable[
@@ -414,19 +422,26 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
                 continue
             tried += 1
             copy = TGNG.from_state(state)
-            run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
-                                 step_length=step_length, noise=noise, seed=[seed, 2, s, g])
-            reached += run["success"]
-            after = copy.graph()
-            try:
-                again = plan(after, after.nearest(readings[s]), goal).nodes
-            except NoPath:
-                continue
-            if crosses(after, again, maze, gone):
-                still += 1
-                unbumped += not _bumped(run["bumps"], centres)
-    return {"success": reached, "pairs": tried, "still_crossing": still,
-            "still_unbumped": unbumped, "nodes": graph.n_nodes, "edges": model.n_edges_}
+            for k in range(drives):
+                run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
+                                     step_length=step_length, noise=noise,
+                                     seed=[seed, 2 + k, s, g])
+                if k == 0:
+                    reached += run["success"]
+                    bumped = _bumped(run["bumps"], centres)
+                after = copy.graph()
+                try:
+                    again = plan(after, after.nearest(readings[s]), goal).nodes
+                except NoPath:
+                    break
+                if not crosses(after, again, maze, gone):
+                    break
+                still[k] += 1
+                if k == 0:
+                    unbumped += not bumped
+    return {"success": reached, "pairs": tried, "still_crossing": still[0],
+            "still_unbumped": unbumped, "still_by_drive": still, "nodes": graph.n_nodes,
+            "edges": model.n_edges_}
 
 
 def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
@@ -439,7 +454,7 @@ def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 learner: dict[str, Any] | None = None, steps: int = 100_000,
                 further: Sequence[int] = FURTHER, failed_moves: bool = True,
-                noise: float = 0.0) -> list[dict[str, Any]]:
+                noise: float = 0.0, drives: int = 1) -> list[dict[str, Any]]:
     """:func:`run_change` for every layout, seed and change it allows (a passage closes on
     every layout; a teleporter pair goes where there is one), ``jobs`` in parallel."""
     tasks = []
@@ -451,7 +466,7 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
             tasks += [(layout, change, seed) for seed in range(seeds)]
 
     options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner,
-                               "failed_moves": failed_moves, "noise": noise}
+                               "failed_moves": failed_moves, "noise": noise, "drives": drives}
     if jobs <= 1:
         return [row for layout, change, seed in tasks
                 for row in run_change(layout, seed=seed, change=change, **options)]
@@ -467,13 +482,17 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
     """A table: per layout and change, the mean success over seeds (out of the reachable
     pairs) before, at each number of further steps, and of the driven pairs; then the plans
     still crossing after the driven runs, and in brackets how many of those came after a
-    drive that never bumped into what is gone."""
+    drive that never bumped into what is gone; with more than one drive per pair, the plans
+    still crossing after each further drive."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault((row["layout"], row["change"]), []).append(row)
     columns = ["before", *sorted({r["further"] for r in rows if isinstance(r["further"], int)})]
+    drives = max((len(r.get("still_by_drive", [])) for r in rows), default=1)
     head = ["layout", "change", *[str(c) for c in columns], "driven",
             "still crossing (no bump)"]
+    if drives > 1:
+        head.append("after drives " + ", ".join(str(k) for k in range(2, drives + 1)))
     lines = [head]
     for (layout, change), group in groups.items():
         cells = [layout, change]
@@ -485,6 +504,9 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
         cells.append(f"{sum(r['success'] for r in driven)}/{sum(r['pairs'] for r in driven)}")
         cells.append(f"{sum(r['still_crossing'] for r in driven)} "
                      f"({sum(r['still_unbumped'] for r in driven)})")
+        if drives > 1:
+            cells.append(", ".join(str(sum(r["still_by_drive"][k] for r in driven))
+                                   for k in range(1, drives)))
         lines.append(cells)
     widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True))

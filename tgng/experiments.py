@@ -609,7 +609,8 @@ def cmd_change(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = change.run_changes(layouts, seeds=args.seeds, jobs=args.jobs, learner=dict(args.set),
                               steps=max(1, round(100_000 * args.scale)),
-                              failed_moves=not args.no_failed_moves, noise=args.noise)
+                              failed_moves=not args.no_failed_moves, noise=args.noise,
+                              drives=args.drives)
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, "change")
     with open(base + ".json", "w") as fh:
@@ -732,4 +733,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     c.add_argument("--noise", type=_noise, default=0.0, metavar="SIGMA",
                    help="x,y sensor noise (blocks) while exploring, driving and scoring "
                         "(default: 0)")
+    c.add_argument("--drives", type=_positive_int, default=1, metavar="N",
+                   help="drive a pair whose plan still crosses after its drive again from its "
+                        "start, up to N drives in all (default: 1)")
     p.set_defaults(func=cmd_experiment)
