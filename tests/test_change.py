@@ -173,37 +173,55 @@ def test_run_change_with_noise_is_reproducible_and_noisy_everywhere(monkeypatch)
     assert noisy == run_change(CORRIDOR_MAZE, **kwargs, noise=0.2)
 
 
+CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
 
-def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monkeypatch):
-    kwargs = {"seed": 0, "change": "close", "steps": 3000, "further": (0,)}
-    once = run_change(CORRIDOR_MAZE, **kwargs)[1]
-    assert once["still_by_drive"] == [once["still_crossing"]]
-    # faked: drives that leave the map as it was, and plans that all cross but the one after
-    # a pair's second drive
-    drives = []
 
-    def drive(model, maze, start, goal, **kw):
-        k = kw["seed"][1] - 2  # drive k of a pair has the seed [seed, 2 + k, s, g]
-        drives.append(k)
-        return {"success": k > 0, "steps": 1, "blocked": 0, "bumps": np.empty((0, 2))}
-
-    def crosses(*args):
-        last = drives.pop() if drives else None  # None: the plan before the pair's first drive
-        return last != 1
-
-    monkeypatch.setattr(tgng.change, "drive_learning", drive)
-    monkeypatch.setattr(tgng.change, "crosses", crosses)
-    rows = run_change(CORRIDOR_MAZE, **kwargs, drives=3)
-    driven = rows[1]
-    assert driven["pairs"] > once["pairs"]  # every pair with a plan "crossed"
-    assert driven["still_by_drive"] == [driven["pairs"], 0, 0]
-    assert driven["still_crossing"] == driven["still_unbumped"] == driven["pairs"]
-    assert driven["success"] == 0  # the first drive's success only: the later ones "arrive"
-    assert "after drives 2, 3" in format_changes(rows)
+def test_more_drives_leave_the_first_drive_and_the_further_rows_as_they_were():
+    kwargs = {"seed": 0, "change": "close", "steps": 3000, "further": (0, 500)}
+    once, thrice = run_change(CORRIDOR_MAZE, **kwargs), run_change(CORRIDOR_MAZE, **kwargs,
+                                                                   drives=3)
+    assert once[1]["still_by_drive"] == [once[1]["still_crossing"]]
+    assert len(thrice[1].pop("still_by_drive")) == 3
+    once[1].pop("still_by_drive")
+    assert thrice == once
     with pytest.raises(ValueError, match="drives"):
         run_change(CORRIDOR_MAZE, **kwargs, drives=0)
 
-CORRIDOR_MAZE = Maze.from_text(CORRIDORS, name="loops")
+
+def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monkeypatch):
+    # faked: drives that leave the map as it is, the second of which bumps into the closed
+    # passage; the plan of pair (s, g) crosses until its drive number (s + g) % 3 + 1 (never
+    # after the first drive, after the first only, after the first two)
+    centre = CORRIDOR_MAZE.block_center(*busiest_passage(CORRIDOR_MAZE)[0])
+    last: list[tuple[int, int, int]] = []  # (s, g, k) of the drive just made
+    pairs: list[tuple[int, int]] = []
+
+    def drive(model, maze, start, goal, **kw):
+        _, k2, s, g = kw["seed"]  # drive k of pair (s, g) has the seed [seed, 2 + k, s, g]
+        pairs.extend([(s, g)] if k2 == 2 else [])
+        last.append((s, g, k2 - 2))
+        bumps = np.array([centre]) if k2 == 3 else np.empty((0, 2))
+        return {"success": k2 > 2, "steps": 1, "blocked": len(bumps), "bumps": bumps}
+
+    def crosses(*args):
+        if not last:
+            return True  # the plan before the pair's first drive
+        s, g, k = last.pop()
+        return k < (s + g) % 3
+
+    monkeypatch.setattr(tgng.change, "drive_learning", drive)
+    monkeypatch.setattr(tgng.change, "crosses", crosses)
+    rows = run_change(CORRIDOR_MAZE, seed=0, change="close", steps=3000, further=(0,),
+                      drives=3)
+    driven = rows[1]
+    n = [(s + g) % 3 for s, g in pairs]
+    assert driven["pairs"] == len(pairs) > 3 and {0, 1, 2} <= set(n)
+    expected = [sum(k < m for m in n) for k in range(3)]
+    assert driven["still_by_drive"] == expected and expected[2] == 0 < expected[1]
+    assert driven["still_crossing"] == expected[0]
+    # bumps and successes are the first drive's (which neither bumped nor arrived)
+    assert driven["still_unbumped"] == expected[0] and driven["success"] == 0
+    assert f"{expected[1]}, {expected[2]}" in format_changes(rows).splitlines()[1]
 
 
 @pytest.mark.parametrize(("flag", "streamed", "noise", "drives"), [

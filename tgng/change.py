@@ -38,6 +38,7 @@ from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import goal_field, plan
+from tgng.state import TGNGState
 from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
 from tgng.world.maze import FREE, Maze
 
@@ -421,27 +422,44 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
             if not crosses(graph, path, maze, gone):
                 continue
             tried += 1
-            copy = TGNG.from_state(state)
-            for k in range(drives):
-                run = drive_learning(copy, changed, locations[s], goal, max_steps=limit,
-                                     step_length=step_length, noise=noise,
-                                     seed=[seed, 2 + k, s, g])
-                if k == 0:
-                    reached += run["success"]
-                    bumped = _bumped(run["bumps"], centres)
-                after = copy.graph()
-                try:
-                    again = plan(after, after.nearest(readings[s]), goal).nodes
-                except NoPath:
-                    break
-                if not crosses(after, again, maze, gone):
-                    break
-                still[k] += 1
-                if k == 0:
-                    unbumped += not bumped
+            first, crossing = _drive_pair(state, changed, maze, gone, locations[s],
+                                          readings[s], goal, drives=drives, limit=limit,
+                                          step_length=step_length, noise=noise,
+                                          seed=[seed, s, g])
+            reached += first["success"]
+            for k, still_crossing in enumerate(crossing):
+                still[k] += still_crossing
+            if crossing[0]:
+                unbumped += not _bumped(first["bumps"], centres)
     return {"success": reached, "pairs": tried, "still_crossing": still[0],
             "still_unbumped": unbumped, "still_by_drive": still, "nodes": graph.n_nodes,
             "edges": model.n_edges_}
+
+
+def _drive_pair(state: TGNGState, changed: Maze, maze: Maze, gone: list[tuple[int, int]],
+                start: np.ndarray, reading: np.ndarray, goal: int, *, drives: int, limit: int,
+                step_length: float, noise: float,
+                seed: list[int]) -> tuple[dict[str, Any], list[bool]]:
+    """Drive a copy of the map ``state`` from ``start`` to ``goal`` (in ``changed``), again
+    while the plan from ``reading`` still crosses ``gone``, up to ``drives`` drives; the
+    first drive's result, and for each drive made whether the plan crossed after it (no
+    plan does not cross). ``seed`` is ``[run seed, s, g]``; drive k draws from
+    ``[run seed, 2 + k, s, g]``."""
+    model = TGNG.from_state(state)
+    runs: list[dict[str, Any]] = []
+    crossing: list[bool] = []
+    while len(runs) < drives and (not crossing or crossing[-1]):
+        runs.append(drive_learning(model, changed, start, goal, max_steps=limit,
+                                   step_length=step_length, noise=noise,
+                                   seed=[seed[0], 2 + len(runs), *seed[1:]]))
+        after = model.graph()
+        try:
+            again = plan(after, after.nearest(reading), goal).nodes
+        except NoPath:
+            crossing.append(False)
+        else:
+            crossing.append(crosses(after, again, maze, gone))
+    return runs[0], crossing
 
 
 def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
@@ -482,8 +500,9 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
     """A table: per layout and change, the mean success over seeds (out of the reachable
     pairs) before, at each number of further steps, and of the driven pairs; then the plans
     still crossing after the driven runs, and in brackets how many of those came after a
-    drive that never bumped into what is gone; with more than one drive per pair, the plans
-    still crossing after each further drive."""
+    drive that never bumped into what is gone; with more than one drive per pair (the rows
+    of one :func:`run_changes`, whose driven rows all have the same number), the plans still
+    crossing after each further drive."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault((row["layout"], row["change"]), []).append(row)
