@@ -446,6 +446,12 @@ def add_explore_parser(subparsers: Any) -> None:
         "--url", type=_url, default=DEFAULT_URL, help=f"service URL (default: {DEFAULT_URL})"
     )
     p.add_argument(
+        "--key",
+        default=None,
+        help="API key with the write scope (default: $TGNG_API_KEY; none while the service "
+        "has none)",
+    )
+    p.add_argument(
         "--maze",
         type=maze_layout,
         default="teleport",
@@ -514,8 +520,10 @@ def cmd_explore(args: argparse.Namespace) -> int:
     require_extra(EXPLORE_MODULES)
     import httpx
 
+    key = args.key or os.environ.get("TGNG_API_KEY")
+    headers = {"Authorization": f"Bearer {key}"} if key else {}
     try:
-        with httpx.Client(base_url=args.url, timeout=300) as c:
+        with httpx.Client(base_url=args.url, timeout=300, headers=headers) as c:
             return _explore(c, args)
     except httpx.ConnectError as exc:
         reason = re.sub(r"^\[Errno -?\d+\] ", "", _one_line(str(exc))) or "no answer"

@@ -414,3 +414,42 @@ def test_an_interrupted_command_is_one_line(monkeypatch, capsys):
     monkeypatch.setattr(tgng.cli, "cmd_evaluate", interrupted)
     status, line = _fails(["evaluate"], capsys)
     assert (status, line) == (130, "tgng evaluate: interrupted")
+
+
+class _Recorder(_Answer):
+    """Answers 401, recording each request's Authorization header in the class's ``seen``."""
+
+    status, kind = 401, "application/problem+json"
+    body = json.dumps({"status": 401, "code": "unauthorized", "detail": "no"}).encode()
+    seen: list[str | None] = []
+
+    def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        self.seen.append(self.headers.get("Authorization"))
+        super().do_GET()
+
+    do_POST = do_GET  # noqa: N815 (http.server's name)
+
+
+@pytest.mark.parametrize("flag, env, sent", [
+    (["--key", "tgng_flag"], "tgng_env", "Bearer tgng_flag"),  # the flag wins
+    ([], "tgng_env", "Bearer tgng_env"),
+    ([], None, None),
+])
+def test_explore_sends_the_api_key_of_its_flag_or_the_environment(flag, env, sent, capsys,
+                                                                  monkeypatch):
+    pytest.importorskip("httpx")
+    if env is None:
+        monkeypatch.delenv("TGNG_API_KEY", raising=False)
+    else:
+        monkeypatch.setenv("TGNG_API_KEY", env)
+    handler = type("Handler", (_Recorder,), {"seen": []})
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        code, line = _fails(["explore", "--url", url, *flag], capsys)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert code == 1 and "401 Unauthorized: unauthorized: no" in line
+    assert handler.seen and set(handler.seen) == {sent}
