@@ -682,7 +682,9 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Reproduce one experiment of section III (or all of them): learn maps "
                     "per seed and setting, score them on the 72 start-goal pairs, write "
-                    "OUT/NAME.csv, OUT/NAME.json and OUT/NAME.png, and print mean ± SD.\n\n"
+                    "OUT/NAME.csv, OUT/NAME.json and OUT/NAME.png, and print mean ± SD "
+                    "(the experiments beyond the paper write OUT/NAME.json, robustness and "
+                    "baselines OUT/NAME.csv too, and print a table).\n\n"
                     "experiments:\n" + "\n".join(lines)
                     + "\n  all     every experiment above (shared settings learned once; "
                       "the x,y-only experiments run first)"
