@@ -226,7 +226,8 @@ def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monk
 
 @pytest.mark.parametrize(("flag", "streamed", "noise", "drives"), [
     ([], True, 0.0, 1), (["--no-failed-moves"], False, 0.0, 1),
-    (["--noise", "0.2"], True, 0.2, 1), (["--drives", "3"], True, 0.0, 3)])
+    (["--noise", "0.2"], True, 0.2, 1), (["--drives", "3"], True, 0.0, 3),
+    (["--drive-mode", "weighted"], True, 0.0, 1)])
 def test_experiment_change_passes_failed_moves_noise_and_drives(flag, streamed, noise, drives,
                                                                monkeypatch, tmp_path):
     seen = {}
@@ -240,6 +241,7 @@ def test_experiment_change_passes_failed_moves_noise_and_drives(flag, streamed, 
     assert seen["failed_moves"] is streamed
     assert seen["noise"] == noise
     assert seen["drives"] == drives
+    assert seen["drive_mode"] == ("weighted" if "--drive-mode" in flag else "plan")
 
 
 def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():
@@ -291,7 +293,7 @@ def test_a_drive_that_bumps_follows_one_edge_so_that_its_pushes_contradict_it():
     assert plan(model.graph(), start, goal).nodes in ([start, left, goal], [start, right, goal])
     row = [ROOM.block_of(col + 0.5, 2.5) for col in range(1, 6)]
     closed = ROOM.changed(close=row)  # the goal is cut off: every push up fails
-    run = drive_learning(model, closed, np.array(u), goal, max_steps=20, seed=0)
+    run = drive_learning(model, closed, np.array(u), goal, max_steps=20, mode="weighted", seed=0)
     assert not run["success"] and run["blocked"] > 0
     # the robot pushed each edge's own motor into the new wall, so both were forgotten; the
     # blend, pushed for ever, would have contradicted neither
@@ -301,3 +303,33 @@ def test_a_drive_that_bumps_follows_one_edge_so_that_its_pushes_contradict_it():
         assert model.experience_[e, 0 if model.edges_[e, 0] == start else 1] == 0.0
     with pytest.raises(NoPath):
         plan(model.graph(), start, goal)
+
+
+def test_a_drive_in_plan_mode_tries_the_plan_and_forgets_its_edge():
+    # a room walked from u up-left to the goal (twice) and up-right to it (once): the plan
+    # takes the up-left edge, the better traversed one
+    u, a, b, g = [3.5, 1.5], [1.5, 2.5], [5.5, 2.5], [3.5, 3.5]
+    x = np.array([u, a, g, u, a, g, u, b, g])
+    m = np.array([[0, 0], [-2, 1], [2, 1]] * 2 + [[0, 0], [2, 1], [-2, 1]], dtype=float)
+    resets = np.array([True, False, False] * 3)
+    model = TGNG(theta=1.0, delta=1.0, max_age=None).fit(x, m, resets)
+    start, left, goal = (model.graph().nearest(np.array(p)) for p in (u, a, g))
+    first = plan(model.graph(), start, goal)
+    assert first.nodes == [start, left, goal]
+    streamed = []
+    learn = model.partial_fit
+
+    def spy(X, M, *args, **kw):
+        streamed.append(np.array(M[-1]))
+        return learn(X, M, *args, **kw)
+
+    model.partial_fit = spy
+    closed = ROOM.changed(close=[ROOM.block_of(col + 0.5, 2.5) for col in range(1, 6)])
+    drive_learning(model, closed, np.array(u), goal, max_steps=20, mode="plan", seed=0)
+    # after the start's reading (no motor), the first motor is the plan's first edge's
+    assert np.array_equal(streamed[1], first.motors[0])
+    ends = [tuple(e) for e in model.edges_]
+    e = ends.index((start, left)) if (start, left) in ends else ends.index((left, start))
+    assert model.experience_[e, 0 if model.edges_[e, 0] == start else 1] == 0.0
+    with pytest.raises(ValueError, match="mode must be one of"):
+        drive_learning(model, closed, np.array(u), goal, max_steps=1, mode="random")

@@ -10,9 +10,10 @@ after it changed, and is scored on the start-goal pairs that are still reachable
 * :func:`run_change` learns ``steps`` readings, changes the maze, streams further random
   exploration from where the robot stood, and scores the map (on the original nine
   locations) after each number of further steps;
-* :func:`drive_learning` drives to a goal in closed loop *while learning*, so that the
-  map sees the robot's own failed moves (the learner's ``stall`` rule), re-plans, and
-  :func:`run_change` records whether any plan still crosses what is gone.
+* :func:`drive_learning` drives to a goal in closed loop *while learning* (by default
+  following the plan), so that the map sees the robot's own failed moves (the learner's
+  ``stall`` rule), re-plans, and :func:`run_change` records whether any plan still crosses
+  what is gone.
 
 The exploring robot streams its failed moves (a step tried into a wall is a row of its
 own, :func:`tgng.world.explore` with ``failed_moves``), as a robot that does not know a
@@ -42,13 +43,15 @@ from tgng.state import TGNGState
 from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
 from tgng.world.maze import FREE, Maze
 
-__all__ = ["CHANGES", "FURTHER", "busiest_passage", "busiest_pair", "crosses", "drive_learning",
-           "format_changes", "run_change", "run_changes"]
+__all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "busiest_passage", "busiest_pair", "crosses",
+           "drive_learning", "format_changes", "run_change", "run_changes"]
 
 #: What can change: a passage closes, or a teleporter pair is taken away.
 CHANGES = ("close", "teleporter")
 #: Further exploration steps after the change at which the map is scored.
 FURTHER = (0, 1_000, 2_000, 5_000, 10_000, 20_000)
+#: How a drive chooses its motor: the plan's next edge, or the controller's modes.
+DRIVE_MODES = ("plan", "weighted", "best")
 
 
 def _route_counts(maze: Maze, locations: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -224,7 +227,7 @@ def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
 
 def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
                    max_steps: int, step_length: float = STEP_LENGTH,
-                   mode: str = "weighted", noise: float = 0.0,
+                   mode: str = "plan", noise: float = 0.0,
                    seed: int | Sequence[int] | np.random.Generator | None = None
                    ) -> dict[str, Any]:
     """Drive from position ``start`` to node ``goal`` in closed loop, learning every step.
@@ -234,11 +237,16 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     motor, a slide along it included), and the goal field is recomputed whenever the map
     gains a node or a traversable direction, or loses one: the closed loop of a robot that
     keeps its map up to date while it acts. Where the map knows no way on from the robot's
-    node, the robot takes a step of random heading. After a failed move the next step follows
-    the best edge alone (``mode="best"`` for that step): next to a new wall the weighted
-    average of the edges toward the goal can point into the wall within 45 degrees of none
-    of them, so its failure contradicts no edge (the learner's ``stall`` rule) and the same
-    push would come back for ever; the best edge's motor, failing, contradicts that edge.
+    node, the robot takes a step of random heading.
+
+    With ``mode="plan"`` the robot follows the plan: at each step the motor of the plan's
+    next edge from its node (:attr:`tgng.planner.GoalField.next_edge`, the edge
+    :func:`tgng.planner.plan` takes there), so that what it tries, and fails at, is the plan
+    itself. With the controller's modes, after a failed move the next step follows the best
+    edge alone (``"best"`` for that step): next to a new wall the weighted average of the
+    edges toward the goal can point into the wall within 45 degrees of none of them, so its
+    failure contradicts no edge (the learner's ``stall`` rule) and the same push would come
+    back for ever; the best edge's motor, failing, contradicts that edge.
 
     Parameters
     ----------
@@ -254,9 +262,10 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
         Steps before the drive gives up.
     step_length : float
         The longest step, blocks.
-    mode : {"weighted", "best"}
-        Motor selection (:func:`tgng.controller.control_motor`), but for the step after a
-        failed move, which is "best".
+    mode : {"plan", "weighted", "best"}
+        The plan's next edge, or the motor selection of
+        :func:`tgng.controller.control_motor` (but for the step after a failed move, which
+        is "best").
     noise : float
         Standard deviation of the x,y sensor noise, blocks.
     seed : int, sequence of int, Generator or None
@@ -269,7 +278,14 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     dict
         ``success``, ``steps``, ``blocked`` (the number of failed moves) and ``bumps`` (the
         robot's position after each, shape (blocked, 2)).
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is not one of ``DRIVE_MODES``.
     """
+    if mode not in DRIVE_MODES:
+        raise ValueError(f"mode must be one of {DRIVE_MODES}, got {mode!r}")
     rng = np.random.default_rng(seed)
     env = MazeEnv(maze, max_step=step_length, noise=noise)
     noise_seed = int(rng.spawn(1)[0].integers(2**63))  # a child: the steps stay the same
@@ -291,7 +307,9 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
             return _driven(True, step, bumps)
         if step == max_steps:
             break
-        if field.activation[node] > 0:
+        if field.activation[node] > 0 and mode == "plan":
+            motor = graph.motor[field.next_edge[node]].copy()  # >= 0 where activation > 0
+        elif field.activation[node] > 0:
             # after a failed move, one edge's motor: its failure contradicts that edge
             motor = control_motor(graph, field.activation, node, "best" if failed else mode)
         else:
@@ -318,7 +336,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
                steps: int = 100_000, further: Sequence[int] = FURTHER,
                learner: dict[str, Any] | None = None, step_length: float = STEP_LENGTH,
                drive: bool = True, failed_moves: bool = True,
-               noise: float = 0.0, drives: int = 1) -> list[dict[str, Any]]:
+               noise: float = 0.0, drives: int = 1,
+               drive_mode: str = "plan") -> list[dict[str, Any]]:
     """Learn ``steps`` readings, change the maze, keep exploring; score after each of
     ``further`` further steps (x,y sensors, with Gaussian ``noise`` of that standard
     deviation, in blocks, while exploring, driving and scoring, as ``tgng evaluate``).
@@ -332,13 +351,14 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     Scores are on the original maze's nine locations, counting only the pairs still
     reachable in the changed maze. With ``drive``, each pair whose plan (on the map learned
     before the change) crossed what is gone is then driven with :func:`drive_learning` on a
-    copy of the map at 0 further steps, and the row ``further = "driven"`` records how many
-    reached their goal, how many of their plans from the start still cross afterwards
-    (``still_crossing``), and how many of those after a drive that never bumped into what
-    is gone (``still_unbumped``: its closed loop went another way). With ``drives`` > 1 a
-    pair whose plan still crosses is driven again from its start, on the map the drives
-    before it left, up to ``drives`` times: ``still_by_drive[k]`` counts the plans still
-    crossing after drive k + 1 (``still_by_drive[0]`` is ``still_crossing``).
+    copy of the map at 0 further steps (``drive_mode``, by default following the plan, so
+    that the failed attempts are the plan's own), and the row ``further = "driven"``
+    records how many reached their goal, how many of their plans from the start still
+    cross afterwards (``still_crossing``), and how many of those after a drive that never
+    bumped into what is gone (``still_unbumped``: its closed loop went another way). With
+    ``drives`` > 1 a pair whose plan still crosses is driven again from its start, on the
+    map the drives before it left, up to ``drives`` times: ``still_by_drive[k]`` counts the
+    plans still crossing after drive k + 1 (``still_by_drive[0]`` is ``still_crossing``).
 
     Returns
     -------
@@ -354,6 +374,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
     if drives < 1:
         raise ValueError(f"drives must be >= 1, got {drives!r}")
+    if drive_mode not in DRIVE_MODES:
+        raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
     maze = _as_maze(layout)
     locations = maze.evaluation_locations()
     if change == "close":
@@ -379,7 +401,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     if drive:
         rows.append({**base, "further": "driven",
                      **_drive_crossing(model, maze, changed, locations, gone, limit,
-                                       step_length, seed, noise, drives)})
+                                       step_length, seed, noise, drives, drive_mode)})
     last = traj.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     more = explore(changed, max(further) + 1, step_length=step_length,
@@ -396,7 +418,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
 
 def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
                     gone: list[tuple[int, int]], limit: int, step_length: float,
-                    seed: int, noise: float, drives: int = 1) -> dict[str, Any]:
+                    seed: int, noise: float, drives: int = 1,
+                    drive_mode: str = "plan") -> dict[str, Any]:
     """Drive (learning) each pair whose plan crossed what is gone; count successes, the
     plans from the pair's start that still cross afterwards, and how many of those come
     after a drive that never bumped into what is gone (its closed loop took another way,
@@ -425,7 +448,7 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
             first, crossing = _drive_pair(state, changed, maze, gone, locations[s],
                                           readings[s], goal, drives=drives, limit=limit,
                                           step_length=step_length, noise=noise,
-                                          seed=[seed, s, g])
+                                          seed=[seed, s, g], mode=drive_mode)
             reached += first["success"]
             for k, still_crossing in enumerate(crossing):
                 still[k] += still_crossing
@@ -438,8 +461,8 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
 
 def _drive_pair(state: TGNGState, changed: Maze, maze: Maze, gone: list[tuple[int, int]],
                 start: np.ndarray, reading: np.ndarray, goal: int, *, drives: int, limit: int,
-                step_length: float, noise: float,
-                seed: list[int]) -> tuple[dict[str, Any], list[bool]]:
+                step_length: float, noise: float, seed: list[int],
+                mode: str) -> tuple[dict[str, Any], list[bool]]:
     """Drive a copy of the map ``state`` from ``start`` to ``goal`` (in ``changed``), again
     while the plan from ``reading`` still crosses ``gone``, up to ``drives`` drives; the
     first drive's result, and for each drive made whether the plan crossed after it (no
@@ -450,7 +473,7 @@ def _drive_pair(state: TGNGState, changed: Maze, maze: Maze, gone: list[tuple[in
     crossing: list[bool] = []
     while len(runs) < drives and (not crossing or crossing[-1]):
         runs.append(drive_learning(model, changed, start, goal, max_steps=limit,
-                                   step_length=step_length, noise=noise,
+                                   step_length=step_length, noise=noise, mode=mode,
                                    seed=[seed[0], 2 + len(runs), *seed[1:]]))
         after = model.graph()
         try:
@@ -472,7 +495,8 @@ def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
                 learner: dict[str, Any] | None = None, steps: int = 100_000,
                 further: Sequence[int] = FURTHER, failed_moves: bool = True,
-                noise: float = 0.0, drives: int = 1) -> list[dict[str, Any]]:
+                noise: float = 0.0, drives: int = 1,
+                drive_mode: str = "plan") -> list[dict[str, Any]]:
     """:func:`run_change` for every layout, seed and change it allows (a passage closes on
     every layout; a teleporter pair goes where there is one), ``jobs`` in parallel."""
     tasks = []
@@ -484,7 +508,8 @@ def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
             tasks += [(layout, change, seed) for seed in range(seeds)]
 
     options: dict[str, Any] = {"steps": steps, "further": further, "learner": learner,
-                               "failed_moves": failed_moves, "noise": noise, "drives": drives}
+                               "failed_moves": failed_moves, "noise": noise, "drives": drives,
+                               "drive_mode": drive_mode}
     if jobs <= 1:
         return [row for layout, change, seed in tasks
                 for row in run_change(layout, seed=seed, change=change, **options)]

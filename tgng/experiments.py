@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from tgng.change import DRIVE_MODES
 from tgng.cli import (
     PAPER_THETA,
     ArgumentParser,
@@ -610,7 +611,7 @@ def cmd_change(args: argparse.Namespace) -> int:
     rows = change.run_changes(layouts, seeds=args.seeds, jobs=args.jobs, learner=dict(args.set),
                               steps=max(1, round(100_000 * args.scale)),
                               failed_moves=not args.no_failed_moves, noise=args.noise,
-                              drives=args.drives)
+                              drives=args.drives, drive_mode=args.drive_mode)
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, "change")
     with open(base + ".json", "w") as fh:
@@ -735,6 +736,9 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     c.add_argument("--noise", type=_noise, default=0.0, metavar="SIGMA",
                    help="x,y sensor noise (blocks) while exploring, driving and scoring "
                         "(default: 0)")
+    c.add_argument("--drive-mode", choices=DRIVE_MODES, default="plan",
+                   help="how the driven runs choose their motor: the plan's next edge, or the "
+                        "controller's weighted or best (default: plan)")
     c.add_argument("--drives", type=_positive_int, default=1, metavar="N",
                    help="drive a pair whose plan still crosses after its drive again from its "
                         "start, up to N drives in all (default: 1)")
