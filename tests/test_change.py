@@ -19,7 +19,7 @@ from tgng.cli import main
 from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import plan
+from tgng.planner import goal_field, plan
 from tgng.world import FREE, WALL, Maze
 
 #: A square loop walked both ways, then two pushes (+1, 0) at node 0 that change nothing.
@@ -195,8 +195,10 @@ def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monk
     centre = CORRIDOR_MAZE.block_center(*busiest_passage(CORRIDOR_MAZE)[0])
     last: list[tuple[int, int, int]] = []  # (s, g, k) of the drive just made
     pairs: list[tuple[int, int]] = []
+    modes = set()
 
     def drive(model, maze, start, goal, **kw):
+        modes.add(kw["mode"])
         _, k2, s, g = kw["seed"]  # drive k of pair (s, g) has the seed [seed, 2 + k, s, g]
         pairs.extend([(s, g)] if k2 == 2 else [])
         last.append((s, g, k2 - 2))
@@ -213,6 +215,7 @@ def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monk
     monkeypatch.setattr(tgng.change, "crosses", crosses)
     rows = run_change(CORRIDOR_MAZE, seed=0, change="close", steps=3000, further=(0,),
                       drives=3)
+    assert modes == {"plan"} and rows[1]["drive_mode"] == "plan"  # the default
     driven = rows[1]
     n = [(s + g) % 3 for s, g in pairs]
     assert driven["pairs"] == len(pairs) > 3 and {0, 1, 2} <= set(n)
@@ -222,6 +225,12 @@ def test_a_pair_whose_plan_still_crosses_is_driven_again_up_to_drives_times(monk
     # bumps and successes are the first drive's (which neither bumped nor arrived)
     assert driven["still_unbumped"] == expected[0] and driven["success"] == 0
     assert f"{expected[1]}, {expected[2]}" in format_changes(rows).splitlines()[1]
+    modes.clear()
+    weighted = run_change(CORRIDOR_MAZE, seed=0, change="close", steps=3000, further=(0,),
+                          drive_mode="weighted")
+    assert modes == {"weighted"} and all(r["drive_mode"] == "weighted" for r in weighted)
+    with pytest.raises(ValueError, match="drive_mode"):
+        run_change(CORRIDOR_MAZE, seed=0, change="close", steps=3000, drive_mode="random")
 
 
 @pytest.mark.parametrize(("flag", "streamed", "noise", "drives"), [
@@ -277,6 +286,19 @@ def test_a_drive_bumped_into_what_is_gone_if_a_failed_move_was_near_a_gone_block
     assert not _bumped(np.array([[5.0, 1.5], [9.5, 3.0]]), centres)  # too far from both
 
 
+def _record_motors(model: TGNG) -> list[np.ndarray]:
+    """The motors ``model.partial_fit`` is given from now on (its last row's, per call)."""
+    streamed: list[np.ndarray] = []
+    learn = model.partial_fit
+
+    def spy(X, M, *args, **kw):
+        streamed.append(np.array(M[-1]))
+        return learn(X, M, *args, **kw)
+
+    model.partial_fit = spy
+    return streamed
+
+
 #: An open room; the row of blocks at y in [2, 3] closes after learning (``ROOM.changed``).
 ROOM = Maze.from_text("#######\n#.....#\n#.....#\n#.....#\n#.....#\n#######\n", name="room")
 
@@ -316,14 +338,7 @@ def test_a_drive_in_plan_mode_tries_the_plan_and_forgets_its_edge():
     start, left, goal = (model.graph().nearest(np.array(p)) for p in (u, a, g))
     first = plan(model.graph(), start, goal)
     assert first.nodes == [start, left, goal]
-    streamed = []
-    learn = model.partial_fit
-
-    def spy(X, M, *args, **kw):
-        streamed.append(np.array(M[-1]))
-        return learn(X, M, *args, **kw)
-
-    model.partial_fit = spy
+    streamed = _record_motors(model)
     closed = ROOM.changed(close=[ROOM.block_of(col + 0.5, 2.5) for col in range(1, 6)])
     drive_learning(model, closed, np.array(u), goal, max_steps=20, mode="plan", seed=0)
     # after the start's reading (no motor), the first motor is the plan's first edge's
@@ -331,5 +346,32 @@ def test_a_drive_in_plan_mode_tries_the_plan_and_forgets_its_edge():
     ends = [tuple(e) for e in model.edges_]
     e = ends.index((start, left)) if (start, left) in ends else ends.index((left, start))
     assert model.experience_[e, 0 if model.edges_[e, 0] == start else 1] == 0.0
+    with pytest.raises(NoPath):  # then the up-right edge's turn: the goal is cut off
+        plan(model.graph(), start, goal)
     with pytest.raises(ValueError, match="mode must be one of"):
         drive_learning(model, closed, np.array(u), goal, max_steps=1, mode="random")
+
+
+def test_the_plan_mode_takes_the_plans_edge_where_best_takes_the_most_active_neighbour():
+    # from u the goal is one hop beyond b (up-right, traversed once) and two beyond a (left,
+    # traversed five times): b is the more active neighbour, but the edge to it has a fifth
+    # of u's traffic, and its low confidence makes the plan go by a
+    u, a, a2, b, g = [3.5, 1.5], [1.5, 1.5], [1.5, 3.5], [5.5, 2.5], [3.5, 3.5]
+    walks = [[u, a, a2, g]] * 5 + [[u, b, g]]
+    x = np.array([p for w in walks for p in w])
+    m = np.vstack([np.vstack([[0.0, 0.0], np.diff(np.array(w), axis=0)]) for w in walks])
+    resets = np.array([i == 0 for w in walks for i in range(len(w))])
+    model = TGNG(theta=1.0, delta=1.0, max_age=None).fit(x, m, resets)
+    graph = model.graph()
+    start, left, right, goal = (graph.nearest(np.array(p)) for p in (u, a, b, g))
+    assert plan(graph, start, goal).nodes[:2] == [start, left]
+    assert goal_field(graph, goal).activation[right] > goal_field(graph, goal).activation[left]
+
+    def first_motor(mode):
+        copy = TGNG.from_state(model.get_state())
+        streamed = _record_motors(copy)
+        drive_learning(copy, ROOM, np.array(u), goal, max_steps=1, mode=mode, seed=0)
+        return streamed[1]
+
+    assert np.array_equal(first_motor("plan"), [-2.0, 0.0])  # u -> a
+    assert np.array_equal(first_motor("best"), [2.0, 1.0])  # u -> b

@@ -38,7 +38,7 @@ from tgng.evaluation import score_map, step_limit
 from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import goal_field, plan
+from tgng.planner import GoalField, goal_field, plan
 from tgng.state import TGNGState
 from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
 from tgng.world.maze import FREE, Maze
@@ -234,19 +234,23 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
 
     Each reading and the motor that led to it are streamed into ``model``, its failed moves
     marked as a robot with a bumper would (``failed``: the wall took some or all of the
-    motor, a slide along it included), and the goal field is recomputed whenever the map
-    gains a node or a traversable direction, or loses one: the closed loop of a robot that
-    keeps its map up to date while it acts. Where the map knows no way on from the robot's
-    node, the robot takes a step of random heading.
+    motor, a slide along it included). The goal field is recomputed whenever the map gains
+    a node or a traversable direction, or loses one: the closed loop of a robot that keeps
+    its map up to date while it acts. A change of experience alone does not recompute it (a
+    traversal's +1, a failed push's halving that leaves the direction traversable, which
+    move the edges' confidence), so the robot keeps to its plan's edge until the map
+    forgets it; re-planning after every failed move too was tried, and left more plans
+    crossing (docs/robustness.md, section 7, *Driving the plan*). Where the map knows no way
+    on from the robot's node, the robot takes a step of random heading.
 
-    With ``mode="plan"`` the robot follows the plan: at each step the motor of the plan's
-    next edge from its node (:attr:`tgng.planner.GoalField.next_edge`, the edge
+    With ``mode="plan"`` the robot follows the plan: at each step it takes the motor of the
+    plan's next edge from its node (:attr:`tgng.planner.GoalField.next_edge`, the edge
     :func:`tgng.planner.plan` takes there), so that what it tries, and fails at, is the plan
     itself. With the controller's modes, after a failed move the next step follows the best
     edge alone (``"best"`` for that step): next to a new wall the weighted average of the
     edges toward the goal can point into the wall within 45 degrees of none of them, so its
-    failure contradicts no edge (the learner's ``stall`` rule) and the same push would come
-    back for ever; the best edge's motor, failing, contradicts that edge.
+    failure contradicts no edge and the same push would come back for ever; the best edge's
+    motor, failing, contradicts that edge.
 
     Parameters
     ----------
@@ -263,9 +267,10 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     step_length : float
         The longest step, blocks.
     mode : {"plan", "weighted", "best"}
-        The plan's next edge, or the motor selection of
-        :func:`tgng.controller.control_motor` (but for the step after a failed move, which
-        is "best").
+        How the robot chooses its motor. ``"plan"``: the motor of
+        :attr:`~tgng.planner.GoalField.next_edge` at its node. ``"weighted"`` and
+        ``"best"``: :func:`tgng.controller.control_motor`'s choice, with ``"best"`` for the
+        step after a failed move.
     noise : float
         Standard deviation of the x,y sensor noise, blocks.
     seed : int, sequence of int, Generator or None
@@ -307,23 +312,31 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
             return _driven(True, step, bumps)
         if step == max_steps:
             break
-        if field.activation[node] > 0 and mode == "plan":
-            motor = graph.motor[field.next_edge[node]].copy()  # >= 0 where activation > 0
-        elif field.activation[node] > 0:
-            # after a failed move, one edge's motor: its failure contradicts that edge
-            motor = control_motor(graph, field.activation, node, "best" if failed else mode)
-        else:
-            # The map knows no way on from here, say from a node just grown at the robot's
-            # reading (its edges have no traversal yet): a step of random heading, as the
-            # exploring robot makes, until the robot is at a node with a way to the goal.
-            heading = rng.uniform(0.0, 2.0 * math.pi)
-            motor = step_length * np.array([math.cos(heading), math.sin(heading)])
+        motor = _drive_motor(graph, field, node, mode, failed, rng, step_length)
         obs, _, _, _, info = env.step(motor)
         failed = bool(info["blocked"])
         if failed:
             bumps.append(np.array(info["position"], dtype=np.float64))
         model.partial_fit(obs[None], motor[None], failed=[info["blocked"]])
     return _driven(False, step, bumps)
+
+
+def _drive_motor(graph: SensorimotorGraph, field: GoalField, node: int, mode: str,
+                 failed: bool, rng: np.random.Generator, step_length: float) -> np.ndarray:
+    """drive_learning's motor at ``node``, ``failed`` saying whether the last move failed."""
+    if field.activation[node] > 0 and mode == "plan":
+        edge = int(field.next_edge[node])
+        assert edge >= 0, "a node with activation has a best edge (GoalField)"
+        motor: np.ndarray = graph.motor[edge].copy()
+        return motor
+    if field.activation[node] > 0:
+        # after a failed move, one edge's motor: its failure contradicts that edge
+        return control_motor(graph, field.activation, node, "best" if failed else mode)
+    # The map knows no way on from here, say from a node just grown at the robot's reading
+    # (its edges have no traversal yet): a step of random heading, as the exploring robot
+    # makes, until the robot is at a node with a way to the goal.
+    heading = rng.uniform(0.0, 2.0 * math.pi)
+    return step_length * np.array([math.cos(heading), math.sin(heading)])
 
 
 def _driven(success: bool, steps: int, bumps: list[np.ndarray]) -> dict[str, Any]:
@@ -364,8 +377,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     -------
     list of dict
         One row per entry of ``further`` (and the driven row): ``layout``, ``change``,
-        ``gone`` (the blocks closed or taken away), ``seed``, ``steps``, ``further``,
-        ``success``, ``pairs``, ``nodes``, ``edges``, and in the driven row
+        ``gone`` (the blocks closed or taken away), ``seed``, ``steps``, ``drive_mode``,
+        ``further``, ``success``, ``pairs``, ``nodes``, ``edges``, and in the driven row
         ``still_crossing``, ``still_unbumped`` and ``still_by_drive``. The pairs to drive,
         and the plans after, start from the noiseless reading at each location, as
         ``score_map``'s goals do.
@@ -390,7 +403,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
                    noise=noise)
     model = TGNG(**(learner or {})).fit(traj.sensors, traj.motors, traj.resets, traj.failed)
     base = {"layout": maze.name, "change": change, "gone": [list(b) for b in gone],
-            "seed": seed, "steps": steps}
+            "seed": seed, "steps": steps, "drive_mode": drive_mode}
 
     def score(m: TGNG, where: Maze) -> dict[str, Any]:
         s = score_map(m.graph(), where, locations=locations, max_steps=limit,
