@@ -238,9 +238,9 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     a node or a traversable direction, or loses one: the closed loop of a robot that keeps
     its map up to date while it acts. A change of experience alone does not recompute it (a
     traversal's +1, a failed push's halving that leaves the direction traversable, which
-    move the edges' confidence), so the robot keeps to its plan's edge until the map
-    forgets it; re-planning after every failed move too was tried, and left more plans
-    crossing (docs/robustness.md, section 7, *Driving the plan*). Where the map knows no way
+    move the edges' confidence), so at one node the robot keeps to its plan's edge until
+    the map forgets it; re-planning after every failed move too was tried, and left more
+    plans crossing (docs/robustness.md, section 7, *Driving the plan*). Where the map knows no way
     on from the robot's node, the robot takes a step of random heading.
 
     With ``mode="plan"`` the robot follows the plan: at each step it takes the motor of the
