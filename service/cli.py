@@ -14,7 +14,7 @@ import threading
 import time
 from typing import Any
 
-from tgng.cli import CLIError, integer, progress_bar
+from tgng.cli import CLIError, auth_headers, integer, progress_bar
 from tgng.cli import maze as maze_layout
 from tgng.cli import theta as theta_value
 from tgng.world import SENSORS
@@ -520,10 +520,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     require_extra(EXPLORE_MODULES)
     import httpx
 
-    key = args.key or os.environ.get("TGNG_API_KEY")
-    headers = {"Authorization": f"Bearer {key}"} if key else {}
     try:
-        with httpx.Client(base_url=args.url, timeout=300, headers=headers) as c:
+        with httpx.Client(base_url=args.url, timeout=300, headers=auth_headers(args.key)) as c:
             return _explore(c, args)
     except httpx.ConnectError as exc:
         reason = re.sub(r"^\[Errno -?\d+\] ", "", _one_line(str(exc))) or "no answer"

@@ -416,14 +416,20 @@ def _learn_with_progress(args: argparse.Namespace) -> tuple[Any, Any]:
     return model.get_state(), traj
 
 
+def auth_headers(key: str | None) -> dict[str, str]:
+    """The ``Authorization`` header of API key ``key``, else of ``$TGNG_API_KEY``; none
+    without either (a service that has no key yet serves loopback clients without one)."""
+    key = key or os.environ.get("TGNG_API_KEY")
+    return {"Authorization": f"Bearer {key}"} if key else {}
+
+
 def _fetch_map(url: str, map_id: int, key: str | None) -> Any:
     """The JSON snapshot of a map of a running service (``GET /v1/maps/{id}/snapshot``)."""
     import urllib.error
     import urllib.request
 
-    request = urllib.request.Request(f"{url}/v1/maps/{map_id}/snapshot")
-    if key:
-        request.add_header("Authorization", f"Bearer {key}")
+    request = urllib.request.Request(f"{url}/v1/maps/{map_id}/snapshot",
+                                     headers=auth_headers(key))
     try:
         with urllib.request.urlopen(request, timeout=300) as response:
             return json.load(response)
@@ -496,7 +502,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             except ValueError as exc:
                 raise CLIError(f"{args.map} is not JSON: {exc}") from exc
         else:
-            data = _fetch_map(args.url, args.map_id, args.key or os.environ.get("TGNG_API_KEY"))
+            data = _fetch_map(args.url, args.map_id, args.key)
         try:
             name, state = render.state_from_json(data)
         except InvalidState as exc:
