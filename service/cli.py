@@ -504,6 +504,17 @@ def _check(r: Any) -> dict[str, Any]:
         ) from None
 
 
+def _unreachable(r: Any) -> bool:
+    """Whether a /plan or /act answer is the 422 that says the map has no way to the goal."""
+    if r.status_code != 422:
+        return False
+    try:
+        body = r.json()
+    except ValueError:
+        return False
+    return isinstance(body, dict) and body.get("code") == "unreachable"
+
+
 def _observations(tr: Any, lo: int, hi: int) -> list[dict[str, Any]]:
     return [
         {
@@ -583,6 +594,7 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
     env = MazeEnv(maze, sensor=args.sensor)
     here = tr.sensors[-1].tolist()
     goals = maze.evaluation_locations()[: args.goals]
+    reachable = []
     for g in goals:
         goal_sensor = env.observe(g).tolist()
         r = c.post(
@@ -590,24 +602,34 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
             json={"start": {"sensor": here}, "goal": {"sensor": goal_sensor}},
         )
         where = f"({tr.positions[-1][0]:.2f}, {tr.positions[-1][1]:.2f}) -> ({g[0]}, {g[1]})"
-        if r.status_code == 422 and r.json().get("code") == "unreachable":
+        if _unreachable(r):
             print(f"plan {where}: unreachable ({r.json()['reason']})")
+            reachable.append(False)
             continue
         p = _check(r)
+        reachable.append(True)
         print(
             f"plan {where}: {p['hops']} hops, length {p['length']:.2f} blocks, "
             f"cost {p['cost']:.3f}, nodes {p['nodes'][:8]}{' ...' if p['hops'] > 7 else ''}"
         )
-    if len(goals) and args.drive_steps > 0:
+    if len(goals) and args.drive_steps > 0 and not reachable[0]:
+        print("drive skipped: the first goal is unreachable on this map")
+    elif len(goals) and args.drive_steps > 0:
         obs, _ = env.reset(options={"position": tr.positions[-1]})
         goal_sensor = env.observe(goals[0]).tolist()
         for k in range(1, args.drive_steps + 1):
-            a = _check(
-                c.post(
-                    f"/v1/maps/{map_id}/act",
-                    json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}},
-                )
+            r = c.post(
+                f"/v1/maps/{map_id}/act",
+                json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}},
             )
+            if _unreachable(r):  # the robot reached a node with no way to the goal
+                pos = env.position
+                print(
+                    f"drive: no way on to the goal from ({pos[0]:.2f}, {pos[1]:.2f}) after "
+                    f"{k - 1} moves ({r.json()['reason']})"
+                )
+                break
+            a = _check(r)
             if a["at_goal"]:
                 pos = env.position
                 print(

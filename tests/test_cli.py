@@ -453,3 +453,50 @@ def test_explore_sends_the_api_key_of_its_flag_or_the_environment(flag, env, sen
         server.server_close()
     assert code == 1 and "401 Unauthorized: unauthorized: no" in line
     assert handler.seen and set(handler.seen) == {sent}
+
+
+class _NoWayOn(http.server.BaseHTTPRequestHandler):
+    """A service whose map plans to the goal, but whose /act finds no way on from the robot."""
+
+    def _json(self, status: int, body: dict) -> None:
+        data = json.dumps(body).encode()
+        self.send_response(status)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        self._json(200, {"status": "ok"})
+
+    def do_POST(self) -> None:  # noqa: N802 (http.server's name)
+        self.rfile.read(int(self.headers["Content-Length"]))
+        path = self.path
+        if path == "/v1/maps":
+            self._json(201, {"id": 1, "name": "m", "steps": 0})
+        elif path.endswith("/observations"):
+            self._json(200, {"version": 2, "steps": 50, "nodes": 3, "edges": 2})
+        elif path.endswith("/plan"):
+            self._json(200, {"hops": 1, "length": 1.0, "cost": 0.1, "nodes": [0, 1]})
+        else:
+            self._json(422, {"status": 422, "code": "unreachable", "reason": "map",
+                             "detail": "the map has no path from node 2 to node 1"})
+
+    def log_message(self, *args) -> None:
+        pass
+
+
+def test_explore_stops_the_drive_where_act_finds_no_way_on(capsys):
+    pytest.importorskip("httpx")
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _NoWayOn)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        status = main(["explore", "--url", url, "--steps", "50", "--goals", "1"])
+    finally:
+        server.shutdown()
+        server.server_close()
+    out = capsys.readouterr()
+    assert status == 0, out.err
+    assert out.out.splitlines()[-1].startswith("drive: no way on to the goal from (")
+    assert out.out.splitlines()[-1].endswith(" after 0 moves (map)")

@@ -409,3 +409,16 @@ def test_read_path_honours_dependency_overrides(
     client.app.dependency_overrides.clear()
     assert client.post(f"{url}/locate", json={"sensor": [1.0, 1.0], "k": 2}).status_code == 200
     assert asked == [teleport_map] * 4
+
+
+def test_explore_skips_the_drive_when_the_first_goal_is_unreachable(
+    live_url: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """On a map too small to reach its first goal, `tgng explore` says so and exits 0."""
+    from tgng.cli import main
+
+    argv = ["explore", "--url", live_url, "--steps", "300", "--batch", "300", "--goals", "1"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[-2].startswith("plan (") and ": unreachable (" in out[-2]
+    assert out[-1] == "drive skipped: the first goal is unreachable on this map"
