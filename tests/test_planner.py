@@ -615,8 +615,18 @@ def test_the_partial_search_keeps_plans_errors_and_their_order():
                        field=goal_field(g, 2, Constraints(effort=0.1))))
     # a start whose activation underflows to 0 has no plan, as with the field
     long = graph_from(801, [(i, i + 1, [1.0, 0.0]) for i in range(800)])
-    with pytest.raises(NoPath):
+    with pytest.raises(NoPath) as err:
         plan(long, 0, 800, gamma=0.3)
+    assert err.value.reason == "map"  # no constraint cut it: the map's own path is too dear
+    assert str(err.value) == "node 800 is more than 708 nats from node 0 (the activation " \
+        "underflows)"
+    with pytest.raises(NoPath) as err:  # constraints that change nothing say the same
+        plan(long, 0, 800, Constraints({"+x": 0.0}), gamma=0.3)
+    assert err.value.reason == "map"
+    with pytest.raises(NoPath) as err:  # a penalty that adds to the cost is the cause
+        plan(long, 0, 800, Constraints({"+x": 0.9}), gamma=0.95)
+    assert err.value.reason == "constraints"
+    assert plan(long, 0, 800, gamma=0.95).hops == 800  # without it, 41 nats
     assert goal_activation(long, 800, gamma=0.3)[0] == 0.0
     # the goal itself: no hops, activation 1, cost -0.0
     _same_plan(plan(g, 2, 2, Constraints(effort=0.1)), plan(g, 2, 2, field=goal_field(g, 2)))

@@ -50,9 +50,10 @@ class NoPath(TGNGError):
     Attributes
     ----------
     reason : {"map", "constraints"}
-        ``"map"`` if the learned map itself has no path, ``"constraints"`` if a
-        path exists but the constraints (penalties of 1, avoided nodes, effort)
-        cut every one.
+        ``"map"`` if the learned map itself has no path (or none whose activation
+        stays above the smallest float, more than 708 nats), ``"constraints"`` if
+        a path exists but the constraints (penalties, avoided nodes, effort) cut
+        every one.
     """
 
     def __init__(self, message: str, reason: str) -> None:

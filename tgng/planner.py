@@ -540,13 +540,24 @@ def no_path(graph: SensorimotorGraph, start: int, goal: int,
     """The :class:`NoPath` for a start that has no activation toward ``goal``.
 
     Its ``reason`` is ``"constraints"`` if the start is avoided or the map has a
-    path that the constraints cut, else ``"map"``.
+    path that the constraints cut, else ``"map"``: the map has no path, or (with no
+    constraints) its every path is so dear that the start's activation falls below
+    ``MIN_ACTIVATION`` (more than 708 nats).
     """
     if constraints and start in constraints.avoid_nodes:
         return NoPath(f"start node {start} is one of the avoided nodes", "constraints")
-    if reachable_from(graph, start)[goal]:
-        return NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
-    return NoPath(f"the map has no path from node {start} to node {goal}", "map")
+    if not reachable_from(graph, start)[goal]:
+        return NoPath(f"the map has no path from node {start} to node {goal}", "map")
+    if _unconstrained(constraints):
+        return NoPath(f"node {goal} is more than {-math.log(MIN_ACTIVATION):.0f} nats from "
+                      f"node {start} (the activation underflows)", "map")
+    return NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
+
+
+def _unconstrained(constraints: Constraints | None) -> bool:
+    """Whether ``constraints`` change no plan: none, or no penalty, avoided node or effort."""
+    return constraints is None or (not any(constraints.direction_penalties.values())
+                                   and not constraints.avoid_nodes and constraints.effort == 0)
 
 
 @dataclass(frozen=True, eq=False)
