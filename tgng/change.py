@@ -373,6 +373,35 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     map the drives before it left, up to ``drives`` times: ``still_by_drive[k]`` counts the
     plans still crossing after drive k + 1 (``still_by_drive[0]`` is ``still_crossing``).
 
+    Parameters
+    ----------
+    layout : str or Maze
+        The maze learned before the change (a layout name, file or Maze).
+    seed : int
+        Seeds the exploration before and after the change, the scoring and the drives.
+    change : {"close", "teleporter"}
+        What changes: the passage :func:`busiest_passage` chooses closes, or the pair
+        :func:`busiest_pair` chooses is taken away.
+    steps : int
+        Readings learned before the change.
+    further : sequence of int
+        Further exploration steps after the change at which the map is scored.
+    learner : dict or None
+        Keyword parameters of :class:`tgng.learner.TGNG` (None: its defaults).
+    step_length : float
+        The explorer's step, blocks; the goal-directed runs' step limit scales with it
+        (:func:`tgng.evaluation.step_limit`).
+    drive : bool
+        Drive the pairs whose plan crossed what is gone (the ``"driven"`` row).
+    failed_moves : bool
+        The exploring robot streams its failed moves, marked as failed.
+    noise : float
+        Standard deviation of the x,y sensor noise, blocks.
+    drives : int
+        Drives at most per pair whose plan still crosses (>= 1).
+    drive_mode : {"plan", "weighted", "best"}
+        :func:`drive_learning`'s ``mode``.
+
     Returns
     -------
     list of dict
@@ -382,6 +411,11 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         ``still_crossing``, ``still_unbumped`` and ``still_by_drive``. The pairs to drive,
         and the plans after, start from the noiseless reading at each location, as
         ``score_map``'s goals do.
+
+    Raises
+    ------
+    ValueError
+        If ``change``, ``drives`` or ``drive_mode`` is not one of the values above.
     """
     if change not in CHANGES:
         raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
