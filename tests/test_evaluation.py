@@ -40,9 +40,11 @@ def python_closed_loop(graph, env, start, ctl, max_steps):
         positions.append(env.position)
         if node == ctl.goal:
             return True, nodes, motors, positions
-        # the compiled loop also gives up at a node without out-edges, where the
-        # controller's zero motor would stand still until max_steps
-        if t == max_steps or graph.indptr[node] == graph.indptr[node + 1]:
+        # the compiled loop also gives up at a node without out-edges (with the plan's
+        # edges, without one there), where the controller's zero motor would stand still
+        # until max_steps
+        if t == max_steps or graph.indptr[node] == graph.indptr[node + 1] or (
+                ctl.mode == "plan" and ctl.field.next_edge[node] < 0):
             break
         motors.append(motor)
         obs, *_ = env.step(motor)
@@ -50,7 +52,7 @@ def python_closed_loop(graph, env, start, ctl, max_steps):
 
 
 @pytest.mark.parametrize("max_step", [0.5, 0.3])
-@pytest.mark.parametrize("mode", ["weighted", "best"])
+@pytest.mark.parametrize("mode", ["weighted", "best", "plan"])
 def test_compiled_closed_loop_is_the_controller_driving_the_maze_env(teleport_map, mode,
                                                                      max_step):
     """The compiled run of score_map equals Controller + MazeEnv step for step.
@@ -71,9 +73,9 @@ def test_compiled_closed_loop_is_the_controller_driving_the_maze_env(teleport_ma
             (4, 1, None, 300), (3, 5, Constraints({"+x": 0.5}), 300), (6, 4, None, 20)]:
         goal = nodes[t]
         ctl = Controller(g, goal, constraints, mode=mode)
-        activation = goal_field(g, goal, constraints).activation  # as score_map does
-        assert np.array_equal(activation, ctl.activation)
-        run = run_episode(g, "teleport", locations[s], goal, activation, mode=mode,
+        field = goal_field(g, goal, constraints)  # as score_map does
+        assert np.array_equal(field.activation, ctl.activation)
+        run = run_episode(g, "teleport", locations[s], goal, field, mode=mode,
                           max_steps=max_steps, max_step=max_step, record=True)
         ok, want_nodes, want_motors, want_positions = python_closed_loop(
             g, env, locations[s], ctl, max_steps)
@@ -91,13 +93,15 @@ def test_compiled_closed_loop_is_the_controller_driving_the_maze_env(teleport_ma
             clipped += np.linalg.norm(motor) > max_step
         assert (run.length, run.plus_x, run.l1) == (length, plus_x, l1)
         # a recorded run is the same run as an unrecorded one
-        assert run_episode(g, "teleport", locations[s], goal, activation, mode=mode,
+        assert run_episode(g, "teleport", locations[s], goal, field, mode=mode,
                            max_steps=max_steps, max_step=max_step) == dataclasses.replace(
             run, nodes=None, motors=None, positions=None)
         outcomes.append(ok)
     assert any(outcomes) and not all(outcomes)  # runs reach goals, and run out of steps
     with pytest.raises(ValueError, match="mode"):
-        run_episode(g, "teleport", locations[0], nodes[8], activation, mode="fast")
+        run_episode(g, "teleport", locations[0], nodes[8], field, mode="fast")
+    with pytest.raises(TypeError, match="GoalField"):  # the plan's edges are the field's
+        run_episode(g, "teleport", locations[0], nodes[8], field.activation, mode="plan")
     if max_step < 0.5:
         assert clipped > 0
 

@@ -50,7 +50,8 @@ __all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "busiest_passage", "busiest_pair
 CHANGES = ("close", "teleporter")
 #: Further exploration steps after the change at which the map is scored.
 FURTHER = (0, 1_000, 2_000, 5_000, 10_000, 20_000)
-#: How a drive chooses its motor: the plan's next edge, or the controller's modes.
+#: How a drive chooses its motor (:func:`tgng.controller.control_motor`'s modes), the plan's
+#: edge first, the drive's default.
 DRIVE_MODES = ("plan", "weighted", "best")
 
 
@@ -324,14 +325,10 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
 def _drive_motor(graph: SensorimotorGraph, field: GoalField, node: int, mode: str,
                  failed: bool, rng: np.random.Generator, step_length: float) -> np.ndarray:
     """drive_learning's motor at ``node``, ``failed`` saying whether the last move failed."""
-    if field.activation[node] > 0 and mode == "plan":
-        edge = int(field.next_edge[node])
-        assert edge >= 0, "a node with activation has a best edge (GoalField)"
-        motor: np.ndarray = graph.motor[edge].copy()
-        return motor
     if field.activation[node] > 0:
-        # after a failed move, one edge's motor: its failure contradicts that edge
-        return control_motor(graph, field.activation, node, "best" if failed else mode)
+        # with the controller's modes, after a failed move one edge's motor: its failure
+        # contradicts that edge (a node with activation has a plan's edge, GoalField)
+        return control_motor(graph, field, node, "best" if failed and mode != "plan" else mode)
     # The map knows no way on from here, say from a node just grown at the robot's reading
     # (its edges have no traversal yet): a step of random heading, as the exploring robot
     # makes, until the robot is at a node with a way to the goal.

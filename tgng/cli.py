@@ -248,8 +248,9 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
                         help="edges learned per step: the winner edge or all trajectory edges "
                              f"(default: {defaults['association']})")
     parser.add_argument("--mode", choices=MODES, default="weighted",
-                        help="motor selection at control: activity-weighted average or best edge "
-                             "(default: weighted)")
+                        help="motor selection at control: activity-weighted average, the edge "
+                             "to the most active neighbour, or the plan's edge (default: "
+                             "weighted)")
     parser.add_argument("--noise", type=_noise, default=0.0,
                         help="standard deviation of Gaussian sensor noise, sensor units "
                              "(default: 0)")

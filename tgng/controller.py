@@ -7,32 +7,64 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tgng.graph import SensorimotorGraph
-from tgng.planner import GAMMA, Constraints, goal_activation
+from tgng.planner import GAMMA, Constraints, GoalField, goal_field
 
 __all__ = ["MODES", "control_motor", "Controller"]
 
-#: Motor selection modes: activity-weighted average (the paper's best), or best edge.
-MODES = ("weighted", "best")
+#: Motor selection modes: activity-weighted average (the paper's best), the edge to the most
+#: active neighbour, or the edge the plan takes (:attr:`tgng.planner.GoalField.next_edge`).
+MODES = ("weighted", "best", "plan")
+
+
+def mode_code(mode: str) -> int:
+    """``mode``'s code in :func:`motor_kernel` (its position in :data:`MODES`)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return MODES.index(mode)
+
+
+def field_arrays(field: ArrayLike | GoalField, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """The goal activation and best edges that :func:`motor_kernel` reads for ``mode``.
+
+    ``field`` is a :class:`~tgng.planner.GoalField`, or (but for ``"plan"``) an activation.
+    """
+    mode_code(mode)
+    if isinstance(field, GoalField):
+        return field.activation, field.next_edge
+    if mode == "plan":
+        raise TypeError("mode 'plan' follows the plan's edges: pass the GoalField "
+                        "(tgng.planner.goal_field), not an activation")
+    return np.asarray(field, dtype=float), np.empty(0, dtype=np.int64)
 
 
 @numba.njit(cache=True)
 def motor_kernel(indptr: np.ndarray, indices: np.ndarray, motor: np.ndarray,
-                 activation: np.ndarray, node: int, weighted: bool, out: np.ndarray) -> bool:
-    """Write the motor vector for ``node`` into ``out``; return False if it has no edge.
+                 activation: np.ndarray, next_edge: np.ndarray, node: int, mode: int,
+                 out: np.ndarray) -> bool:
+    """Write the motor vector for ``node`` into ``out``; return False if there is none.
 
-    best: the motor vector of the out-edge to the neighbour of highest activation.
-    weighted: the average of the motor vectors of out-edges to neighbours whose
-    activation is higher than the node's own, weighted by that activation; if no
-    neighbour is higher, the best edge's.
+    ``mode`` is a position in :data:`MODES`. weighted (0): the average of the motor vectors
+    of out-edges to neighbours whose activation is higher than the node's own, weighted by
+    that activation; if no neighbour is higher, the best edge's. best (1): the motor vector
+    of the out-edge to the neighbour of highest activation. plan (2): the motor vector of
+    ``next_edge[node]``, the edge a plan takes at the node (none at the goal or where the
+    activation is 0). ``next_edge`` is read only by plan.
     """
     lo = indptr[node]
     hi = indptr[node + 1]
-    if lo == hi:
-        return False
     m = out.shape[0]
     for k in range(m):
         out[k] = 0.0
-    if weighted:
+    if mode == 2:
+        e = next_edge[node]
+        if e < 0:
+            return False
+        for k in range(m):
+            out[k] = motor[e, k]
+        return True
+    if lo == hi:
+        return False
+    if mode == 0:
         total = 0.0
         a_i = activation[node]
         for e in range(lo, hi):
@@ -54,32 +86,44 @@ def motor_kernel(indptr: np.ndarray, indices: np.ndarray, motor: np.ndarray,
     return True
 
 
-def control_motor(graph: SensorimotorGraph, activation: np.ndarray, node: int,
+def control_motor(graph: SensorimotorGraph, activation: ArrayLike | GoalField, node: int,
                   mode: str = "weighted") -> np.ndarray:
-    """The motor vector to execute at active node ``node`` (section II-B).
+    r"""The motor vector to execute at active node ``node`` (section II-B).
 
     Parameters
     ----------
     graph : SensorimotorGraph
-    activation : ndarray, shape (N,)
-        Goal activation, e.g. from :func:`tgng.planner.goal_activation`.
+    activation : ndarray of shape (N,), or GoalField
+        Goal activation, e.g. from :func:`tgng.planner.goal_activation`, or the goal field
+        (:func:`tgng.planner.goal_field`), which ``"plan"`` needs.
     node : int
         The active node (the node nearest to the current reading).
-    mode : {"weighted", "best"}
+    mode : {"weighted", "best", "plan"}
         ``"weighted"``: activity-weighted average over the edges to neighbours of
         higher activation (falls back to the best edge if none is higher);
-        ``"best"``: the edge to the neighbour of highest activation.
+        ``"best"``: the edge to the neighbour of highest activation;
+        ``"plan"``: the edge :func:`tgng.planner.plan` takes at the node
+        (:attr:`~tgng.planner.GoalField.next_edge`, the out-edge maximising
+        :math:`\gamma_{ij} a_j`, so with edge confidence and constraints the edge's own
+        factor counts, which ``"best"`` leaves out).
 
     Returns
     -------
     ndarray, shape (m,)
-        Zeros if the node has no out-edge.
+        Zeros if the node has no out-edge (with ``"plan"``: at the goal, or where the
+        activation is 0).
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is not one of :data:`MODES`.
+    TypeError
+        If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    a, next_edge = field_arrays(activation, mode)
     out = np.zeros(graph.motor.shape[1])
-    motor_kernel(graph.indptr, graph.indices, graph.motor, np.asarray(activation, dtype=float),
-                 int(node), mode == "weighted", out)
+    motor_kernel(graph.indptr, graph.indices, graph.motor, a, next_edge, int(node),
+                 mode_code(mode), out)
     return out
 
 
@@ -96,7 +140,8 @@ class Controller:
     goal : int
         Goal node.
     constraints : Constraints, optional
-    mode : {"weighted", "best"}
+    mode : {"weighted", "best", "plan"}
+        :func:`control_motor`'s.
     gamma : float
 
     Examples
@@ -120,12 +165,12 @@ class Controller:
 
     def __init__(self, graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
                  *, mode: str = "weighted", gamma: float = GAMMA) -> None:
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        mode_code(mode)
         self.graph = graph
         self.goal = int(goal)
         self.mode = mode
-        self.activation = goal_activation(graph, self.goal, constraints, gamma=gamma)
+        self.field = goal_field(graph, self.goal, constraints, gamma=gamma)
+        self.activation = self.field.activation
 
     def active_node(self, sensor: ArrayLike) -> int:
         """The node nearest to ``sensor``."""
@@ -134,4 +179,4 @@ class Controller:
     def act(self, sensor: ArrayLike) -> tuple[int, np.ndarray]:
         """``(active node, motor vector)`` for the current reading."""
         node = self.active_node(sensor)
-        return node, control_motor(self.graph, self.activation, node, self.mode)
+        return node, control_motor(self.graph, self.field, node, self.mode)

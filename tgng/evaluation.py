@@ -23,10 +23,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tgng._tgng_kernel import nearest
-from tgng.controller import MODES, motor_kernel
+from tgng.controller import MODES, field_arrays, mode_code, motor_kernel
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import GAMMA, Constraints, NoPath, goal_field, plan
+from tgng.planner import GAMMA, Constraints, GoalField, NoPath, goal_field, plan
 from tgng.world import _kernels
 from tgng.world.env import (
     DISTANCE_SCALE,
@@ -50,8 +50,9 @@ MAX_STEPS = 1000
 def _run_episode(grid: np.ndarray, exits: np.ndarray, start: np.ndarray, sensor: int,
                  scale: float, noise: float, rng: np.random.Generator, nodes: np.ndarray,
                  indptr: np.ndarray, indices: np.ndarray, motor: np.ndarray,
-                 activation: np.ndarray, goal: int, weighted: bool, max_steps: int,
-                 max_step: float, trace_nodes: np.ndarray, trace_motors: np.ndarray,
+                 activation: np.ndarray, next_edge: np.ndarray, goal: int, mode: int,
+                 max_steps: int, max_step: float, trace_nodes: np.ndarray,
+                 trace_motors: np.ndarray,
                  trace_positions: np.ndarray) -> tuple[bool, int, float, float, float]:
     """One closed-loop run; returns (success, moves, walked length, +x walked, L1 walked).
 
@@ -60,10 +61,10 @@ def _run_episode(grid: np.ndarray, exits: np.ndarray, start: np.ndarray, sensor:
     at the position, makes the nearest node active, stops there if it is the goal,
     else takes the controller's motor (``motor_kernel``), shortens it to ``max_step``
     (``clip_motor``) and moves. A run also stops, failed, at ``max_steps`` moves or at
-    a node without out-edges. If ``trace_nodes`` is not empty (length
-    ``max_steps + 1``), row t of ``trace_nodes``, ``trace_positions`` and
-    ``trace_motors`` gets step t's active node, position (where the reading was
-    taken) and motor (as the controller chose it, before clipping).
+    a node without a motor (no out-edge; with the plan's edges, none there). If
+    ``trace_nodes`` is not empty (length ``max_steps + 1``), row t of ``trace_nodes``,
+    ``trace_positions`` and ``trace_motors`` gets step t's active node, position (where
+    the reading was taken) and motor (as the controller chose it, before clipping).
     """
     record = trace_nodes.shape[0] > 0
     pos = start.copy()
@@ -88,8 +89,8 @@ def _run_episode(grid: np.ndarray, exits: np.ndarray, start: np.ndarray, sensor:
             trace_positions[t, 1] = pos[1]
         if node == goal:
             return True, t, length, plus_x, l1
-        if t == max_steps or not motor_kernel(indptr, indices, motor, activation, node,
-                                              weighted, mv):
+        if t == max_steps or not motor_kernel(indptr, indices, motor, activation, next_edge,
+                                              node, mode, mv):
             return False, t, length, plus_x, l1
         if record:
             for k in range(m):
@@ -137,8 +138,8 @@ class Episode:
 
 
 def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[float] | np.ndarray,
-                goal: int, activation: np.ndarray, *, sensor: str = "xy", mode: str = "weighted",
-                noise: float = 0.0, rng: np.random.Generator | None = None,
+                goal: int, activation: np.ndarray | GoalField, *, sensor: str = "xy",
+                mode: str = "weighted", noise: float = 0.0, rng: np.random.Generator | None = None,
                 max_steps: int = MAX_STEPS, max_step: float = STEP_LENGTH,
                 distance_scale: float = DISTANCE_SCALE, record: bool = False) -> Episode:
     """Drive from position ``start`` toward ``goal`` in closed loop (compiled).
@@ -152,8 +153,9 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
     ----------
     start : array-like, shape (2,)
         Start position, blocks.
-    activation : ndarray, shape (N,)
-        Goal activation, e.g. ``goal_field(graph, goal).activation``.
+    activation : ndarray of shape (N,), or GoalField
+        Goal activation, e.g. ``goal_field(graph, goal).activation``, or the goal field
+        itself, which ``mode="plan"`` needs (:func:`tgng.controller.control_motor`).
     noise : float
         Sensor noise (sensor units), drawn from ``rng`` (not MazeEnv's generator).
     record : bool
@@ -163,9 +165,10 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
     ------
     ValueError
         If ``mode`` is not one of :data:`tgng.controller.MODES`.
+    TypeError
+        If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    a, next_edge = field_arrays(activation, mode)
     maze = _as_maze(maze)
     m = graph.motor.shape[1]
     size = int(max_steps) + 1 if record else 0
@@ -176,7 +179,7 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
         maze.grid, maze.exits, np.asarray(start, dtype=float), _sensor_code(sensor),
         float(distance_scale), float(noise), np.random.default_rng() if rng is None else rng,
         graph.nodes, graph.indptr, graph.indices, graph.motor,
-        np.asarray(activation, dtype=float), int(goal), mode == "weighted", int(max_steps),
+        a, next_edge, int(goal), mode_code(mode), int(max_steps),
         float(max_step), trace_nodes, trace_motors, trace_positions)
     if not record:
         return Episode(bool(ok), int(steps), length, plus_x, l1)
@@ -231,7 +234,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
     sensor : {"xy", "distance"}
     noise : float
         Sensor noise during the runs (sensor units).
-    mode : {"weighted", "best"}
+    mode : {"weighted", "best", "plan"}
         Motor selection (:func:`tgng.controller.control_motor`).
     constraints : Constraints, optional
         Per-query constraints, e.g. a +x penalty (Fig. 8).
@@ -271,7 +274,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
             with contextlib.suppress(NoPath):  # the planned length counts planned pairs
                 planned.append(plan(graph, start, goal, constraints, gamma=gamma,
                                     field=field).length)
-            run = run_episode(graph, maze, locations[s], goal, field.activation,
+            run = run_episode(graph, maze, locations[s], goal, field,
                               sensor=sensor, mode=mode, noise=noise, rng=rng,
                               max_steps=max_steps, max_step=max_step,
                               distance_scale=distance_scale)

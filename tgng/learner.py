@@ -96,8 +96,10 @@ class TGNG:
         costs more hops (at :math:`\gamma = .9`, :math:`c = 3`, :math:`s_0 = .7`: about
         29 hops more at :math:`s = .25`, 75 at :math:`s = .05`), so a plan goes round a
         noisy flip across a wall when the map knows a way round, and still takes a rare
-        true edge, a doorway or a teleport, where it is the only way. The controller is
-        unchanged. 0 trusts every experienced edge alike (the paper).
+        true edge, a doorway or a teleport, where it is the only way. The controller's
+        ``"weighted"`` and ``"best"`` modes are unchanged; its ``"plan"`` mode follows
+        the plan's edges (:func:`tgng.controller.control_motor`). 0 trusts every
+        experienced edge alike (the paper).
     confidence_share : float, default 0.7
         :math:`s_0`: out-edges with at least this share are fully trusted
         (:math:`\kappa = 1`).

@@ -21,7 +21,8 @@ def _descriptions(doc: str) -> dict[str, str]:
     for match in re.finditer(r"^(\w+) : (.*)\n((?:    .*\n?|[ ]*\n)*)", section.group(1), re.M):
         name, kind, body = match.groups()
         text = " ".join(body.split())
-        text = re.sub(r":math:`([^`]*)`", r"\1", text).replace("``", "")
+        # reST roles (:math:, :func:, ...) to their text, a leading `~` dropped
+        text = re.sub(r":\w+:`~?([^`]*)`", r"\1", text).replace("``", "")
         out[name] = f"({kind.strip()}) {text}"
     return out
 

@@ -353,13 +353,14 @@ def act(q: Resolved) -> ActPublic:
     """One control step: the active node and the motor vector to execute toward the goal."""
     view, node, goal, constraints = q.view, q.start, q.goal, q.constraints
     assert isinstance(q.body, ActRequest), "act answers an act request (prepare keeps the body)"
-    a = field(q).activation
+    f = field(q)
+    a = f.activation
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:
         raise no_path(view.graph, node, goal, constraints)
     else:
-        motor = control_motor(view.graph, a, node, mode=q.body.mode)
+        motor = control_motor(view.graph, f, node, mode=q.body.mode)
     return ActPublic.model_construct(
         version=view.version,
         node=node,

@@ -294,7 +294,12 @@ class ActRequest(_Body):
     sensor: Vector
     goal: Place
     constraints: ConstraintsIn = Field(default_factory=ConstraintsIn)
-    mode: Literal["weighted", "best"] = "weighted"
+    mode: Literal["weighted", "best", "plan"] = Field(
+        "weighted",
+        description="weighted: the activity-weighted average of the edges uphill (the "
+        "paper's); best: the edge to the most active neighbour; plan: the edge /plan takes "
+        "at the active node.",
+    )
     gamma: Gamma = 0.9
 
 

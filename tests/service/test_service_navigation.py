@@ -16,7 +16,7 @@ from service.domain.schemas import ActPublic, LocateResult, PlanPublic
 from tgng.controller import control_motor
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
-from tgng.planner import Constraints, goal_activation, plan
+from tgng.planner import Constraints, goal_activation, goal_field, plan
 from tgng.world import explore
 
 
@@ -320,9 +320,11 @@ def test_act_equals_library_controller(
 ) -> None:
     graph = teleport["graph"]
     start, goal = _far_apart(graph)
-    a = goal_activation(graph, goal)
+    field = goal_field(graph, goal)
+    a = field.activation
     sensor = (graph.nodes[start] + 0.01).tolist()
-    for mode in ("weighted", "best"):
+    motors = {}
+    for mode in ("weighted", "best", "plan"):
         r = client.post(
             f"/v1/maps/{teleport_map}/act",
             json={"sensor": sensor, "goal": {"node": goal}, "mode": mode},
@@ -330,8 +332,14 @@ def test_act_equals_library_controller(
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["node"] == start and body["goal_node"] == goal and not body["at_goal"]
-        assert body["motor"] == control_motor(graph, a, start, mode=mode).tolist()
+        assert body["motor"] == control_motor(graph, field, start, mode=mode).tolist()
         assert body["activation"] == float(a[start])
+        motors[mode] = body["motor"]
+    # "plan" is the first motor of the plan /plan answers from the same reading
+    planned = client.post(
+        f"/v1/maps/{teleport_map}/plan", json={"start": {"sensor": sensor}, "goal": {"node": goal}}
+    ).json()
+    assert planned["motors"][0] == motors["plan"]
     r = client.post(
         f"/v1/maps/{teleport_map}/act",
         json={"sensor": graph.nodes[goal].tolist(), "goal": {"node": goal}},

@@ -1,6 +1,7 @@
 """The committed OpenAPI document is what the app serves; operationIds are stable."""
 
 import json
+import re
 from pathlib import Path
 
 from fastapi.testclient import TestClient
@@ -42,3 +43,11 @@ def test_operation_ids_are_route_names(client: TestClient) -> None:
     assert {"Observation", "ObservationBatch", "TGNGParams", "PlanRequest"} <= set(schemas)
     params = schemas["TGNGParams"]["properties"]
     assert params["theta"]["default"] == "auto" and params["theta"]["description"]
+
+
+def test_learner_parameter_descriptions_are_plain_text(client: TestClient) -> None:
+    params = client.get("/openapi.json").json()["components"]["schemas"]["TGNGParams"]
+    texts = [p["description"] for p in params["properties"].values()]
+    assert all(texts) and not any(re.search(r":\w+:`|``", t) for t in texts)
+    # the roles' text stays: "(tgng.controller.control_motor)" in confidence's
+    assert "(tgng.controller.control_motor)" in params["properties"]["confidence"]["description"]
