@@ -4,12 +4,14 @@
 import inspect
 import re
 import typing
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from tgng.learner import TGNG
+from tgng.state import ABSENT_PARAMS
 
 
 def _descriptions(doc: str) -> dict[str, str]:
@@ -55,3 +57,9 @@ else:
 def check_params(params: dict[str, Any], sensor_dim: int, motor_dim: int) -> None:
     """Raise ValueError (the learner's own message) if the learner rejects these parameters."""
     TGNG(**params).partial_fit(np.zeros((0, sensor_dim)), np.zeros((0, motor_dim)))
+
+
+def learned_with(stored: Mapping[str, Any]) -> dict[str, Any]:
+    """Every learner parameter of a stored map as it learns (``TGNG.from_state``): those it
+    names, ABSENT_PARAMS' value of their time for those it predates, else the default."""
+    return TGNG(**{**ABSENT_PARAMS, **stored}).get_params()

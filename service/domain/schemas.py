@@ -86,7 +86,10 @@ class MapPublic(BaseModel):
     name: str
     sensor_dim: int
     motor_dim: int
-    params: dict[str, Any]
+    params: dict[str, Any] = Field(
+        description="Every learner parameter as the map learns with it; one a map stored "
+        "before the parameter existed has the value of its time (tgng.state.ABSENT_PARAMS)."
+    )
     version: int = Field(description="Rises by one with every committed change.")
     nodes: int
     edges: int = Field(description="Edges with experience in at least one direction.")

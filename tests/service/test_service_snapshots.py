@@ -335,3 +335,25 @@ def test_the_two_part_read_is_the_whole_bodys(case: str) -> None:
         assert two_part[0] == "m"  # accepted
     else:
         assert two_part[0] in ("InvalidSnapshot", "MalformedJson"), two_part
+
+
+def test_a_snapshot_from_before_a_parameter_shows_the_value_it_learns_with(
+    client: TestClient,
+) -> None:
+    """A snapshot stored before confidence, adaptation and the rest existed names none of
+    them; the map learns on with the values of its time (ABSENT_PARAMS), and says so."""
+    old = {"theta": 0.4, "confidence": 0.0, "adapt": 0.0, "stall": 0.0}
+    snap = library_snapshot("old", walk(60), **old)
+    later = ("auto_factor", "confidence", "confidence_share", "adapt", "stall",
+             "neighbour_ageing")
+    for name in later:
+        del snap["graph"]["params"][name]
+    r = client.post("/v1/maps/import", content=json.dumps(snap), headers=JSON)
+    assert r.status_code == 201, r.text
+    shown = r.json()["params"]
+    # the values of their time (auto_factor's, 0.8, unused at a fixed theta); the rest
+    # named, or unchanged since
+    assert shown == {**TGNG(**old).get_params(), "auto_factor": 0.8}
+    assert client.get(f"/v1/maps/{r.json()['id']}").json()["params"] == shown
+    listed = {m["id"]: m for m in client.get("/v1/maps").json()["data"]}
+    assert listed[r.json()["id"]]["params"] == shown

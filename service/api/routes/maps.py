@@ -6,7 +6,7 @@ from typing import Any
 from fastapi import APIRouter, Response, status
 
 from service.api.deps import LearnersDep, MapDep, MapId, SessionDep, SessionmakerDep, ViewsDep
-from service.domain.params import check_params
+from service.domain.params import check_params, learned_with
 from service.domain.schemas import MapCreate, MapPublic, MapsPublic
 from service.exceptions import InvalidParams
 from service.storage import store
@@ -29,7 +29,7 @@ def to_public(row: Map) -> MapPublic:
         name=row.name,
         sensor_dim=row.sensor_dim,
         motor_dim=row.motor_dim,
-        params=row.params,
+        params=learned_with(row.params),
         version=row.version,
         nodes=row.n_nodes,
         edges=row.n_edges,
