@@ -63,3 +63,25 @@ def test_the_command_writes_json_and_csv(tmp_path, capsys):
     assert data["learner"] == {"min_share": 0.3}
     assert (tmp_path / "robustness-training.csv").read_text().count("\n") == 2
     assert "| teleport-averaging | 0.5 |" in capsys.readouterr().out
+
+
+def test_the_mode_reaches_the_scoring_and_the_record(monkeypatch, tmp_path):
+    import tgng.robustness
+    from tgng.evaluation import run_seed as real_run_seed
+
+    seen = []
+
+    def spy(maze, **kwargs):
+        seen.append(kwargs["mode"])
+        return real_run_seed(maze, **kwargs)
+
+    monkeypatch.setattr("tgng.cli.run_seed", spy)
+    result = tgng.robustness.run_protocol("training", cases=["generated"], seeds=1,
+                                          n_training=1, scale=0.01, mode="plan")
+    assert result["mode"] == "plan" and seen == ["plan", "plan"]  # both step lengths
+    with pytest.raises(ValueError, match="mode must be one of"):
+        run_protocol("training", cases=["generated"], mode="fastest")
+    assert main(["experiment", "robustness", "--split", "training", "--layouts", "1",
+                 "--cases", "generated", "--seeds", "1", "--scale", "0.01", "--mode", "best",
+                 "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "robustness-training.json").read_text())["mode"] == "best"

@@ -39,6 +39,7 @@ from tgng.cli import (
     number,
     run_seeds,
 )
+from tgng.controller import MODES
 from tgng.evaluation import SeedResult, summarize
 from tgng.learner import TGNG
 from tgng.world.env import _as_maze
@@ -568,7 +569,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     result = robustness.run_protocol(
         args.split, cases=args.cases.split(",") if args.cases else None, seeds=args.seeds,
         jobs=args.jobs, n_training=args.layouts, learner=learner, scale=args.scale,
-        log=sys.stderr)
+        log=sys.stderr, mode=args.mode)
     result["command"] = " ".join(sys.argv)
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, f"robustness-{args.split}")
@@ -727,6 +728,9 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a TGNG parameter to override, e.g. min_share=0.3 (repeatable; tune "
                         "on the training split only)")
+    r.add_argument("--mode", choices=MODES, default="weighted",
+                   help="motor selection at scoring: activity-weighted average, the edge to "
+                        "the most active neighbour, or the plan's edge (default: weighted)")
     c = p.add_argument_group("change only")
     c.add_argument("--mazes", default=None, metavar="A,B",
                    help="layouts, comma-separated (default: " + ",".join(CHANGE_LAYOUTS) + ")")

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from tgng.controller import MODES
 from tgng.learner import TGNG
 from tgng.world.env import STEP_LENGTH
 from tgng.world.generate import STYLES
@@ -117,10 +118,12 @@ def case_learner(case: Case, learner: dict[str, Any] | None = None) -> dict[str,
 
 
 def run_case(case: Case, *, seeds: int = 10, jobs: int = 1,
-             learner: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+             learner: dict[str, Any] | None = None,
+             mode: str = "weighted") -> list[dict[str, Any]]:
     """Learn and score every layout, step length and seed of ``case``; one row each.
 
-    ``learner`` overrides TGNG parameters on top of the case's (:func:`case_learner`).
+    ``learner`` overrides TGNG parameters on top of the case's (:func:`case_learner`);
+    ``mode`` is the controller's (:func:`tgng.controller.control_motor`).
     """
     from tgng.cli import run_seeds  # the CLI's runner (parallel seeds)
 
@@ -129,7 +132,7 @@ def run_case(case: Case, *, seeds: int = 10, jobs: int = 1,
     for layout in case.layouts:
         for step_length in case.step_lengths:
             options = {"maze": layout, "sensor": case.sensor, "noise": case.noise,
-                       "learner": params, "step_length": step_length}
+                       "learner": params, "step_length": step_length, "mode": mode}
             steps = case.steps_at(step_length)
             for results in run_seeds(options, steps, range(seeds), jobs):
                 r = results[0]
@@ -175,13 +178,14 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int = 10,
                  jobs: int = 1, n_training: int = 100, learner: dict[str, Any] | None = None,
-                 scale: float = 1.0, log: Any = None) -> dict[str, Any]:
+                 scale: float = 1.0, log: Any = None,
+                 mode: str = "weighted") -> dict[str, Any]:
     """Run the named cases (default: all) on the ``"held-out"`` or ``"training"`` layouts.
 
     ``scale`` multiplies every case's budget (for quick checks: it reproduces nothing);
-    ``learner`` overrides TGNG parameters (tuning belongs on the training split).
-    Returns ``{"split", "seeds", "learner", "scale", "cases": {name: {"target", "summary",
-    "rows"}}}``.
+    ``learner`` overrides TGNG parameters (tuning belongs on the training split); ``mode``
+    is the controller's at scoring. Returns ``{"split", "seeds", "learner", "mode",
+    "scale", "cases": {name: {"target", "summary", "rows"}}}``.
     """
     if split not in ("held-out", "training"):
         raise ValueError(f"split must be 'held-out' or 'training', got {split!r}")
@@ -189,8 +193,10 @@ def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int =
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         raise ValueError(f"unknown cases {unknown}; known: {', '.join(CASES)}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     out: dict[str, Any] = {"split": split, "seeds": seeds, "learner": learner or {},
-                           "scale": scale, "cases": {}}
+                           "mode": mode, "scale": scale, "cases": {}}
     for name in names:
         case = CASES[name]
         if split == "training":
@@ -200,7 +206,7 @@ def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int =
         if log is not None:
             print(f"[robustness {split}] {name}: {len(case.layouts)} layouts x "
                   f"{len(case.step_lengths)} step lengths x {seeds} seeds", file=log, flush=True)
-        rows = run_case(case, seeds=seeds, jobs=jobs, learner=learner)
+        rows = run_case(case, seeds=seeds, jobs=jobs, learner=learner, mode=mode)
         params = TGNG(**case_learner(case, learner)).get_params()  # every value used
         out["cases"][name] = {"target": case.target, "learner": params,
                               "summary": summarize(rows), "rows": rows}
