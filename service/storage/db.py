@@ -1,5 +1,6 @@
 """Database engine, sessions and schema migrations (Alembic, from the repository's migrations/)."""
 
+import math
 import sqlite3
 import time
 from collections.abc import Iterator
@@ -76,6 +77,15 @@ def _use_wal(cursor: Any, timeout_s: float) -> None:
             time.sleep(0.01)
 
 
+def _ensure_ln(dbapi_connection: Any, cursor: Any) -> None:
+    """Give a SQLite connection ``ln()`` where SQLite was built without its math functions:
+    the view ``routing_edges`` takes logarithms (migration 9e4f6a2c8d17)."""
+    try:
+        cursor.execute("SELECT ln(1.0)")
+    except sqlite3.OperationalError:
+        dbapi_connection.create_function("ln", 1, math.log, deterministic=True)
+
+
 def _configure_sqlite(engine: Engine, busy_timeout_s: float) -> None:
     """WAL mode, and let SQLAlchemy, not pysqlite, emit BEGIN, so writers can take the lock up
     front."""
@@ -87,6 +97,7 @@ def _configure_sqlite(engine: Engine, busy_timeout_s: float) -> None:
         _use_wal(cursor, busy_timeout_s)
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
+        _ensure_ln(dbapi_connection, cursor)
         cursor.close()
 
     @event.listens_for(engine, "begin")

@@ -1,8 +1,9 @@
 """The stored graph routes in SQL as the planner plans: the view ``routing_edges`` and pgRouting.
 
-``routing_edges`` (migration b61509b5f088) gives every edge row a pgRouting ``cost`` and
-``reverse_cost``: -ln(0.9), the planner's hop cost at the default gamma, in each direction the
-edge was experienced, -1 (no edge) in each it was not. Its rows are checked on both backends;
+``routing_edges`` (migrations b61509b5f088 and 9e4f6a2c8d17) gives every edge row a pgRouting
+``cost`` and ``reverse_cost``: the planner's cost of the direction at the default gamma,
+-ln(0.9 kappa) with the map's edge confidence (-ln(0.9) without), in each direction the planner
+traverses, -1 (no edge) in each it does not. Its rows are checked on both backends;
 on PostgreSQL ``pgr_dijkstra`` over one map's rows must find the cost and hop count of
 ``/plan``. pgRouting is Debian's ``postgresql-15-pgrouting`` (``.ci/run`` installs it where it
 can); without it those tests skip, saying so, unless ``TGNG_TEST_REQUIRE_PGROUTING=1``.
@@ -26,6 +27,7 @@ from sqlalchemy.pool import NullPool
 from svc_helpers import assert_problem, walk
 
 from service.storage.export import to_node_link
+from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import GAMMA
 from tgng.state import TGNGState
@@ -211,3 +213,107 @@ def test_pgr_dijkstra_finds_no_path_where_plan_is_unreachable(
         assert _dijkstra(pgrouting, map_id, start, goal) == (0, None), (start, goal)
         problem = assert_problem(_plan(client, map_id, start, goal), 422, "unreachable")
         assert problem["reason"] == "map"
+
+
+def _view_costs(database_url: str, map_id: int) -> dict[tuple[int, int], float]:
+    """The view's cost of every traversable direction of one map, by (from, to) node."""
+    engine = create_engine(database_url, poolclass=NullPool)
+    try:
+        with engine.connect() as conn:
+            rows = conn.execute(text(EDGES_SQL.format(int(map_id)))).all()
+    finally:
+        engine.dispose()
+    costs = {}
+    for _, u, v, cost, reverse in rows:
+        for a, b, c in ((u, v, cost), (v, u, reverse)):
+            if c != -1:
+                costs[a, b] = c
+    return costs
+
+
+def _planner_costs(state: TGNGState) -> dict[tuple[int, int], float]:
+    """The planner's -ln(gamma kappa) of every traversable direction (its graph's)."""
+    g = SensorimotorGraph.from_state(state)
+    src = np.repeat(np.arange(g.n_nodes), np.diff(g.indptr))
+    kappa = np.ones(len(g.indices)) if g.confidence is None else g.confidence
+    return {(int(u), int(v)): float(-math.log(GAMMA * k))
+            for u, v, k in zip(src, g.indices, kappa, strict=True)}
+
+
+@pytest.mark.parametrize("params", [{}, {"min_share": 0.2}, {"confidence": 6.0,
+                                                           "confidence_share": 0.5}])
+def test_the_views_costs_are_the_planners_with_edge_confidence(
+    client: TestClient, database_url: str, params: dict
+) -> None:
+    # Both backends: a map of the learner's defaults (edge confidence), with min_share, and
+    # with another c and s_0; every direction the planner traverses costs -ln(gamma kappa)
+    traj = explore("teleport", 30_000, seed=0)
+    state = TGNG(**params).partial_fit(traj.sensors, traj.motors, traj.resets).get_state()
+    want = _planner_costs(state)
+    assert len({round(c, 9) for c in want.values()}) > 10  # many kappa < 1, not one hop cost
+    if "min_share" in params:  # some experienced directions the planner does not take
+        assert len(want) < int((state.experience > 0).sum())
+    map_id = _import(client, json.dumps(to_node_link("teleport", state)))
+    got = _view_costs(database_url, map_id)
+    assert got.keys() == want.keys()
+    assert max(abs(got[k] - want[k]) for k in want) < 1e-9
+    # so a shortest path on the view's costs is /plan's plan: its cost and hop count
+    n = state.n_nodes
+    sources, targets = zip(*got, strict=True)
+    dist = shortest_path(csr_matrix((list(got.values()), (sources, targets)), shape=(n, n)),
+                         directed=True)
+    rng = np.random.default_rng(1)
+    pairs = [(s, g) for s, g in rng.integers(n, size=(25, 2)).tolist() if s != g]
+    for start, goal in pairs:
+        r = _plan(client, map_id, start, goal)
+        assert r.status_code == 200, r.text  # the maze's map is strongly connected
+        assert dist[start, goal] == pytest.approx(r.json()["cost"], abs=1e-9), (start, goal)
+
+
+def test_a_map_stored_before_edge_confidence_routes_by_hops(
+    client: TestClient, database_url: str
+) -> None:
+    # A snapshot that names no confidence learned without it (ABSENT_PARAMS): one hop, -ln 0.9
+    state, snapshot = _maze()
+    old = json.loads(snapshot)
+    for name in ("confidence", "confidence_share", "min_share"):
+        del old["graph"]["params"][name]
+    map_id = _import(client, json.dumps(old))
+    costs = _view_costs(database_url, map_id)
+    assert len(costs) == int((state.experience > 0).sum())
+    assert set(costs.values()) == {HOP_COST}
+
+
+def test_a_sqlite_without_math_functions_gets_ln_from_the_service() -> None:
+    import sqlite3
+
+    from service.storage.db import _ensure_ln
+
+    class NoMath:
+        """A SQLite connection whose ln() is missing, as in a build without math functions."""
+
+        def __init__(self) -> None:
+            self.conn = sqlite3.connect(":memory:")
+            self.added: list[str] = []
+
+        def create_function(self, name, narg, func, deterministic) -> None:
+            self.added.append(name)
+            self.conn.create_function(name, narg, func, deterministic=deterministic)
+
+    class Cursor:
+        def execute(self, sql: str) -> None:
+            raise sqlite3.OperationalError("no such function: ln")
+
+    conn = NoMath()
+    _ensure_ln(conn, Cursor())
+    assert conn.added == ["ln"]
+    assert conn.conn.execute("SELECT ln(0.9)").fetchone()[0] == math.log(0.9)
+    real = sqlite3.connect(":memory:")  # where this machine's build has it, nothing is added
+    try:
+        real.execute("SELECT ln(1.0)")
+        built_in = True
+    except sqlite3.OperationalError:
+        built_in = False
+    with_math = NoMath()
+    _ensure_ln(with_math, real.cursor())
+    assert with_math.added == ([] if built_in else ["ln"])
