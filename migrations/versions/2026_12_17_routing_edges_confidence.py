@@ -11,14 +11,20 @@ planner gives it,
 
     -ln(gamma kappa_uv) = -ln(0.9) + c (ln s_0 - ln min(s_uv, s_0)),
 
-capped, as the planner caps kappa at the least positive float, at -ln(5e-324) = 744.44, and -1
-(no edge) where the direction has no experience or a share below ``min_share``. c, s_0 and
+computed in logarithms (a share can be too small for a double), at most -ln(5e-324) = 744.44,
+the planner's largest (it bounds kappa below by the least positive float, and 0.9 times that
+rounds to it again), and -1 (no edge) where the direction has no experience or a share below
+``min_share``. c, s_0 and
 ``min_share`` are the map's own (``maps.params``), with the values of their time for a map
 stored before they existed (tgng.state.ABSENT_PARAMS: 0, 0.7, 0). A shortest path on these
 costs is a plan with no constraints: pgRouting's route is /plan's, the same cost (to rounding:
 the view sums logarithms, the planner multiplies factors) and hops. Only a route dearer than
 708 nats, which /plan answers as unreachable (tgng.planner.MIN_ACTIVATION), pgRouting still
-finds.
+finds; there a hop's factor is a subnormal float to the planner, which the view's logarithms
+do not round as it does.
+
+A later migration that changes a column the view reads (of ``edges``, or ``maps.id`` and
+``maps.params``) must drop the view first and create it again after, as b61509b5f088 says.
 
 The largest experience per source comes from a grouped subquery joined on (map_id, node): on
 PostgreSQL the ``map_id = N`` of a query reaches it through the join, so one map's rows still
@@ -42,8 +48,9 @@ depends_on: str | Sequence[str] | None = None
 
 # -ln(0.9), the cost of one hop at the planner's default gamma, to the last bit.
 HOP_COST = "0.10536051565782628"
-# -ln(5e-324), the largest -ln(kappa): the planner bounds kappa below by the least positive float.
-MAX_DOUBT = "744.4400719213812"
+# -ln(5e-324), the largest cost of a hop: the planner bounds kappa below by the least positive
+# float, and gamma times it rounds to that float again.
+MAX_COST = "744.4400719213812"
 # The value of each parameter for a map stored before it existed (tgng.state.ABSENT_PARAMS).
 ABSENT = {"confidence": "0.0", "confidence_share": "0.7", "min_share": "0.0"}
 
@@ -58,14 +65,28 @@ def _param(dialect: str, name: str) -> str:
 
 
 def _cost(exp: str, top: str) -> str:
-    """The cost of the direction with experience ``exp`` from a source whose largest is ``top``."""
-    share = f"({exp} / {top})"
-    doubt = f"k.c * (ln(k.s0) - ln({share}))"  # -ln(kappa) where the share is below s_0
-    return f"""CASE WHEN {exp} > 0 AND {exp} >= k.min_share * {top} THEN
-              CAST({HOP_COST} AS DOUBLE PRECISION) + CASE
-                WHEN k.c = 0 OR {share} >= k.s0 THEN CAST(0 AS DOUBLE PRECISION)
-                WHEN {doubt} > {MAX_DOUBT} THEN CAST({MAX_DOUBT} AS DOUBLE PRECISION)
-                ELSE {doubt} END
+    """The cost of the direction with experience ``exp`` from a source whose largest is ``top``.
+
+    In logarithms throughout: a share exp / top, or min_share * top, can be too small for a
+    double, which PostgreSQL refuses (value out of range: underflow), and a snapshot may hold
+    any finite experience. Each logarithm sits in a CASE branch reached only where its argument
+    is > 0 (CASE evaluates its branches in order; AND and OR promise no order).
+    """
+    log_share = f"(ln({exp}) - ln({top}))"  # ln s_uv <= 0; top >= exp > 0 where it is read
+    doubt = f"k.c * (ln(k.s0) - {log_share})"  # -ln(kappa) where s_uv < s_0
+    kept = f"""CASE WHEN k.c = 0 THEN CAST({HOP_COST} AS DOUBLE PRECISION)
+                   WHEN {log_share} >= ln(k.s0) THEN CAST({HOP_COST} AS DOUBLE PRECISION)
+                   WHEN {HOP_COST} + {doubt} > {MAX_COST} THEN CAST({MAX_COST} AS DOUBLE PRECISION)
+                   ELSE {HOP_COST} + {doubt} END"""
+    # min_share: the planner's own test, exp >= min_share * top, decides where the two sides
+    # are within 1e-9 of each other (directions of integer experience sit on the boundary,
+    # where logarithms round either way); there the product is about exp and cannot underflow
+    margin = f"({log_share} - ln(k.min_share))"
+    return f"""CASE WHEN NOT {exp} > 0 THEN CAST(-1 AS DOUBLE PRECISION)
+            WHEN k.min_share = 0 THEN {kept}
+            WHEN {margin} > 1e-9 THEN {kept}
+            WHEN {margin} < -1e-9 THEN CAST(-1 AS DOUBLE PRECISION)
+            WHEN {exp} >= k.min_share * {top} THEN {kept}
             ELSE CAST(-1 AS DOUBLE PRECISION) END"""
 
 

@@ -9,9 +9,11 @@ on PostgreSQL ``pgr_dijkstra`` over one map's rows must find the cost and hop co
 can); without it those tests skip, saying so, unless ``TGNG_TEST_REQUIRE_PGROUTING=1``.
 """
 
+import dataclasses
 import json
 import math
 import os
+import sqlite3
 from collections.abc import Callable, Iterator
 from functools import cache
 
@@ -26,6 +28,8 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.pool import NullPool
 from svc_helpers import assert_problem, walk
 
+from service.config import Settings
+from service.storage.db import _ensure_ln, make_engine
 from service.storage.export import to_node_link
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
@@ -216,8 +220,9 @@ def test_pgr_dijkstra_finds_no_path_where_plan_is_unreachable(
 
 
 def _view_costs(database_url: str, map_id: int) -> dict[tuple[int, int], float]:
-    """The view's cost of every traversable direction of one map, by (from, to) node."""
-    engine = create_engine(database_url, poolclass=NullPool)
+    """The view's cost of every traversable direction of one map, by (from, to) node, read
+    through the service's own engine (on SQLite its connections have ln(), service.storage.db)."""
+    engine = make_engine(Settings(database_url=database_url))
     try:
         with engine.connect() as conn:
             rows = conn.execute(text(EDGES_SQL.format(int(map_id)))).all()
@@ -257,7 +262,7 @@ def test_the_views_costs_are_the_planners_with_edge_confidence(
     got = _view_costs(database_url, map_id)
     assert got.keys() == want.keys()
     assert max(abs(got[k] - want[k]) for k in want) < 1e-9
-    # so a shortest path on the view's costs is /plan's plan: its cost and hop count
+    # so a shortest path on the view's costs costs what /plan's plan costs
     n = state.n_nodes
     sources, targets = zip(*got, strict=True)
     dist = shortest_path(csr_matrix((list(got.values()), (sources, targets)), shape=(n, n)),
@@ -284,36 +289,76 @@ def test_a_map_stored_before_edge_confidence_routes_by_hops(
     assert set(costs.values()) == {HOP_COST}
 
 
+class _Connection:
+    """A SQLite connection whose cursor is ``cursor``, recording the functions added to it."""
+
+    def __init__(self) -> None:
+        self.conn = sqlite3.connect(":memory:")
+        self.added: list[str] = []
+
+    def create_function(self, name, narg, func, deterministic) -> None:
+        self.added.append(name)
+        self.conn.create_function(name, narg, func, deterministic=deterministic)
+
+
+class _NoMath:
+    """The cursor of a SQLite built without its math functions."""
+
+    def execute(self, sql: str) -> None:
+        raise sqlite3.OperationalError("no such function: ln")
+
+
+class _Math:
+    """The cursor of a SQLite built with them."""
+
+    def execute(self, sql: str) -> None:
+        pass
+
+
 def test_a_sqlite_without_math_functions_gets_ln_from_the_service() -> None:
-    import sqlite3
+    bare = _Connection()
+    _ensure_ln(bare, _NoMath())
+    assert bare.added == ["ln"]
+    assert bare.conn.execute("SELECT ln(0.9)").fetchone()[0] == math.log(0.9)
+    built = _Connection()
+    _ensure_ln(built, _Math())  # a build that has it keeps its own
+    assert built.added == []
 
-    from service.storage.db import _ensure_ln
 
-    class NoMath:
-        """A SQLite connection whose ln() is missing, as in a build without math functions."""
-
-        def __init__(self) -> None:
-            self.conn = sqlite3.connect(":memory:")
-            self.added: list[str] = []
-
-        def create_function(self, name, narg, func, deterministic) -> None:
-            self.added.append(name)
-            self.conn.create_function(name, narg, func, deterministic=deterministic)
-
-    class Cursor:
-        def execute(self, sql: str) -> None:
-            raise sqlite3.OperationalError("no such function: ln")
-
-    conn = NoMath()
-    _ensure_ln(conn, Cursor())
-    assert conn.added == ["ln"]
-    assert conn.conn.execute("SELECT ln(0.9)").fetchone()[0] == math.log(0.9)
-    real = sqlite3.connect(":memory:")  # where this machine's build has it, nothing is added
+def test_the_services_sqlite_connections_take_logarithms(tmp_path) -> None:
+    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'ln.sqlite'}"))
     try:
-        real.execute("SELECT ln(1.0)")
-        built_in = True
-    except sqlite3.OperationalError:
-        built_in = False
-    with_math = NoMath()
-    _ensure_ln(with_math, real.cursor())
-    assert with_math.added == ([] if built_in else ["ln"])
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT ln(0.5)")).scalar_one() == math.log(0.5)
+    finally:
+        engine.dispose()
+
+
+def test_a_share_too_small_for_a_double_costs_the_planners_most(
+    client: TestClient, database_url: str
+) -> None:
+    # Both backends: a snapshot may hold any finite experience. A direction with 1e-250 beside
+    # its source's 1e100 has a share below the least double: the view must neither fail
+    # (PostgreSQL refuses an underflow) nor lose it; it costs what the planner gives it,
+    # -ln(5e-324), and with min_share it is not traversable, as for the planner.
+    base = TGNG().partial_fit(*(walk(300)[k] for k in ("sensors", "motors", "resets")))
+    state = base.get_state()
+    exp = state.experience.copy()
+    src = np.r_[state.edges[:, 0], state.edges[:, 1]]
+    flat = exp.T.ravel()  # forward halves, then backward ones, as src
+    node = next(u for u in np.unique(src) if ((src == u) & (flat > 0)).sum() >= 2)
+    tiny, big = np.flatnonzero((src == node) & (flat > 0))[:2]
+    flat[tiny], flat[big] = 1e-250, 1e100
+    exp = flat.reshape(2, -1).T
+    for params in ({}, {"min_share": 0.2}):
+        crafted = dataclasses.replace(state, experience=exp,
+                                      params={**state.params, **params}).validate()
+        map_id = _import(client, json.dumps(to_node_link("crafted", crafted)))
+        got, want = _view_costs(database_url, map_id), _planner_costs(crafted)
+        assert got.keys() == want.keys()
+        assert max(abs(got[k] - want[k]) for k in want) < 1e-9
+        far = (int(node), int(np.r_[state.edges[:, 1], state.edges[:, 0]][tiny]))
+        if params:
+            assert far not in got
+        else:
+            assert got[far] == -math.log(np.finfo(np.float64).smallest_subnormal)
