@@ -51,7 +51,7 @@ class NoPath(TGNGError):
     ----------
     reason : {"map", "constraints"}
         ``"map"`` if the learned map itself has no path (or none whose activation
-        stays above the smallest float, more than 708 nats), ``"constraints"`` if
+        stays above the smallest normal float: more than 708 nats), ``"constraints"`` if
         a path exists but the constraints (penalties, avoided nodes, effort) cut
         every one.
     """

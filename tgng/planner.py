@@ -536,19 +536,20 @@ def reachable_from(graph: SensorimotorGraph, start: int) -> np.ndarray:
 
 
 def no_path(graph: SensorimotorGraph, start: int, goal: int,
-            constraints: Constraints | None = None) -> NoPath:
+            constraints: Constraints | None = None, *, gamma: float = GAMMA) -> NoPath:
     """The :class:`NoPath` for a start that has no activation toward ``goal``.
 
-    Its ``reason`` is ``"constraints"`` if the start is avoided or the map has a
-    path that the constraints cut, else ``"map"``: the map has no path, or (with no
-    constraints) its every path is so dear that the start's activation falls below
-    ``MIN_ACTIVATION`` (more than 708 nats).
+    Its ``reason`` is ``"constraints"`` if the start is avoided, or the map has a path that
+    the constraints cut; else ``"map"``: the map has no path, or its every path is so dear,
+    constraints or not, that the start's activation falls below ``MIN_ACTIVATION`` (more
+    than 708 nats at ``gamma``).
     """
     if constraints and start in constraints.avoid_nodes:
         return NoPath(f"start node {start} is one of the avoided nodes", "constraints")
     if not reachable_from(graph, start)[goal]:
         return NoPath(f"the map has no path from node {start} to node {goal}", "map")
-    if _unconstrained(constraints):
+    # a path exists: the constraints cut it only if the start has activation without them
+    if _unconstrained(constraints) or not goal_activation(graph, goal, gamma=gamma)[start] > 0:
         return NoPath(f"node {goal} is more than {-math.log(MIN_ACTIVATION):.0f} nats from "
                       f"node {start} (the activation underflows)", "map")
     return NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
@@ -644,7 +645,7 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
     goal = _check_node(graph, goal, "goal")
     constraints = constraints or Constraints()
     if start in constraints.avoid_nodes:
-        raise no_path(graph, start, goal, constraints)
+        raise no_path(graph, start, goal, constraints, gamma=gamma)
     if field is None:
         found = _plan_by_search(graph, start, goal, constraints, gamma)
         if found is not None:
@@ -654,7 +655,7 @@ def plan(graph: SensorimotorGraph, start: int, goal: int, constraints: Constrain
         raise ValueError(f"the field is toward node {field.goal}, not {goal}")
     a = field.activation
     if not a[start] > 0:
-        raise no_path(graph, start, goal, constraints)
+        raise no_path(graph, start, goal, constraints, gamma=gamma)
     next_edge, next_node = field.walk
     nodes, edges = [start], []
     i = start
@@ -903,7 +904,7 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
             weights = _unconstrained_weights(graph, float(gamma))
             factor = weights.factor
     if goal in constraints.avoid_nodes:  # _fixed_point's activation is then 0 everywhere
-        raise no_path(graph, start, goal, constraints)
+        raise no_path(graph, start, goal, constraints, gamma=gamma)
     rev = _reversed(graph)
     settled = np.zeros(n, dtype=np.bool_)
     act = np.zeros(n)
@@ -914,7 +915,7 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
         queue = np.empty(n, dtype=np.int64)
         found = queue[:_hops_until(rev.indptr, rev.indices, goal, start, blocked, hops, queue)]
         if hops[start] < 0:
-            raise no_path(graph, start, goal, constraints)
+            raise no_path(graph, start, goal, constraints, gamma=gamma)
         step = float(-np.log(np.full(1, float(gamma)))[0])
         sums = np.zeros(int(hops[start]) + 2)
         for h in range(1, len(sums)):
@@ -940,7 +941,7 @@ def _plan_by_search(graph: SensorimotorGraph, start: int, goal: int, constraints
         bound = float(np.exp(-np.full(1, frontier))[0]) * (1.0 + _FRONTIER_MARGIN)
     a_start = float(act[start])
     if not a_start >= MIN_ACTIVATION:  # as the whole field, where it is 0
-        raise no_path(graph, start, goal, constraints)
+        raise no_path(graph, start, goal, constraints, gamma=gamma)
     edges = np.empty(n, dtype=np.int64)
     h = _walk_settled(graph.indptr, graph.indices, factor, float(gamma), blocked, effort,
                       graph.motor_norm, act, settled, bound, start, goal, edges)

@@ -358,7 +358,7 @@ def act(q: Resolved) -> ActPublic:
     if node == goal:
         motor = np.zeros(view.motor_dim)
     elif not a[node] > 0:
-        raise no_path(view.graph, node, goal, constraints)
+        raise no_path(view.graph, node, goal, constraints, gamma=q.body.gamma)
     else:
         motor = control_motor(view.graph, f, node, mode=q.body.mode)
     return ActPublic.model_construct(
