@@ -7,7 +7,6 @@ import pytest
 import tgng.change
 from tgng.change import (
     BUMP_NEAR,
-    DRIVE_MODES,
     _bumped,
     busiest_pair,
     busiest_passage,
@@ -376,9 +375,3 @@ def test_the_plan_mode_takes_the_plans_edge_where_best_takes_the_most_active_nei
 
     assert np.array_equal(first_motor("plan"), [-2.0, 0.0])  # u -> a
     assert np.array_equal(first_motor("best"), [2.0, 1.0])  # u -> b
-
-
-def test_the_drive_modes_are_the_controllers_the_plans_edge_first():
-    from tgng.controller import MODES
-
-    assert sorted(DRIVE_MODES) == sorted(MODES) and DRIVE_MODES[0] == "plan"

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from tgng.controller import control_motor
+from tgng.controller import MODES, check_mode, control_motor
 from tgng.evaluation import score_map, step_limit
 from tgng.exceptions import NoPath
 from tgng.graph import SensorimotorGraph
@@ -52,7 +52,7 @@ CHANGES = ("close", "teleporter")
 FURTHER = (0, 1_000, 2_000, 5_000, 10_000, 20_000)
 #: How a drive chooses its motor (:func:`tgng.controller.control_motor`'s modes), the plan's
 #: edge first, the drive's default.
-DRIVE_MODES = ("plan", "weighted", "best")
+DRIVE_MODES = ("plan", *(mode for mode in MODES if mode != "plan"))
 
 
 def _route_counts(maze: Maze, locations: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -268,10 +268,9 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     step_length : float
         The longest step, blocks.
     mode : {"plan", "weighted", "best"}
-        How the robot chooses its motor. ``"plan"``: the motor of
-        :attr:`~tgng.planner.GoalField.next_edge` at its node. ``"weighted"`` and
-        ``"best"``: :func:`tgng.controller.control_motor`'s choice, with ``"best"`` for the
-        step after a failed move.
+        How the robot chooses its motor: :func:`tgng.controller.control_motor`'s mode
+        (``"plan"``: the motor of :attr:`~tgng.planner.GoalField.next_edge` at its node),
+        with ``"best"`` for the step after a failed move in the ``"weighted"`` mode.
     noise : float
         Standard deviation of the x,y sensor noise, blocks.
     seed : int, sequence of int, Generator or None
@@ -290,8 +289,7 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
     ValueError
         If ``mode`` is not one of ``DRIVE_MODES``.
     """
-    if mode not in DRIVE_MODES:
-        raise ValueError(f"mode must be one of {DRIVE_MODES}, got {mode!r}")
+    check_mode(mode)
     rng = np.random.default_rng(seed)
     env = MazeEnv(maze, max_step=step_length, noise=noise)
     noise_seed = int(rng.spawn(1)[0].integers(2**63))  # a child: the steps stay the same
@@ -374,29 +372,23 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     ----------
     layout : str or Maze
         The maze learned before the change (a layout name, file or Maze).
-    seed : int
+    seed : int, default 0
         Seeds the exploration before and after the change, the scoring and the drives.
-    change : {"close", "teleporter"}
-        What changes: the passage :func:`busiest_passage` chooses closes, or the pair
+    change : {"close", "teleporter"}, default "close"
+        The passage :func:`busiest_passage` chooses closes, or the pair
         :func:`busiest_pair` chooses is taken away.
-    steps : int
-        Readings learned before the change.
-    further : sequence of int
-        Further exploration steps after the change at which the map is scored.
-    learner : dict or None
+    steps : int, default 100_000
+    further : sequence of int, default FURTHER
+    learner : dict or None, default None
         Keyword parameters of :class:`tgng.learner.TGNG` (None: its defaults).
-    step_length : float
+    step_length : float, default STEP_LENGTH
         The explorer's step, blocks; the goal-directed runs' step limit scales with it
         (:func:`tgng.evaluation.step_limit`).
-    drive : bool
-        Drive the pairs whose plan crossed what is gone (the ``"driven"`` row).
-    failed_moves : bool
-        The exploring robot streams its failed moves, marked as failed.
-    noise : float
-        Standard deviation of the x,y sensor noise, blocks.
-    drives : int
-        Drives at most per pair whose plan still crosses (>= 1).
-    drive_mode : {"plan", "weighted", "best"}
+    drive : bool, default True
+    failed_moves : bool, default True
+    noise : float, default 0
+    drives : int, default 1
+    drive_mode : {"plan", "weighted", "best"}, default "plan"
         :func:`drive_learning`'s ``mode``.
 
     Returns
@@ -412,14 +404,13 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     Raises
     ------
     ValueError
-        If ``change``, ``drives`` or ``drive_mode`` is not one of the values above.
+        If ``change`` or ``drive_mode`` is not one of the values above, or ``drives`` < 1.
     """
     if change not in CHANGES:
         raise ValueError(f"change must be one of {CHANGES}, got {change!r}")
     if drives < 1:
         raise ValueError(f"drives must be >= 1, got {drives!r}")
-    if drive_mode not in DRIVE_MODES:
-        raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
+    check_mode(drive_mode, "drive_mode")
     maze = _as_maze(layout)
     locations = maze.evaluation_locations()
     if change == "close":

@@ -222,6 +222,11 @@ _positive_int = integer(1)  # the name tgng.experiments imports
 _noise = number(0, low_closed=True)  # a sensor noise: a finite number >= 0 (imported too)
 
 
+#: The help of every --mode (tgng.controller.MODES).
+MODE_HELP = ("motor selection at control: activity-weighted average, the edge to the most "
+             "active neighbour, or the plan's edge (default: weighted)")
+
+
 def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by every command that learns and scores maps."""
     defaults = TGNG().get_params()
@@ -247,10 +252,7 @@ def add_learning_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--association", choices=ASSOCIATIONS, default=defaults["association"],
                         help="edges learned per step: the winner edge or all trajectory edges "
                              f"(default: {defaults['association']})")
-    parser.add_argument("--mode", choices=MODES, default="weighted",
-                        help="motor selection at control: activity-weighted average, the edge "
-                             "to the most active neighbour, or the plan's edge (default: "
-                             "weighted)")
+    parser.add_argument("--mode", choices=MODES, default="weighted", help=MODE_HELP)
     parser.add_argument("--noise", type=_noise, default=0.0,
                         help="standard deviation of Gaussian sensor noise, sensor units "
                              "(default: 0)")

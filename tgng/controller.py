@@ -9,26 +9,31 @@ from numpy.typing import ArrayLike
 from tgng.graph import SensorimotorGraph
 from tgng.planner import GAMMA, Constraints, GoalField, goal_field
 
-__all__ = ["MODES", "control_motor", "Controller"]
+__all__ = ["MODES", "check_mode", "control_motor", "Controller"]
 
 #: Motor selection modes: activity-weighted average (the paper's best), the edge to the most
 #: active neighbour, or the edge the plan takes (:attr:`tgng.planner.GoalField.next_edge`).
 MODES = ("weighted", "best", "plan")
 
 
+def check_mode(mode: str, name: str = "mode") -> None:
+    """Raise ValueError unless ``mode`` is one of :data:`MODES` (``name``: the argument's)."""
+    if mode not in MODES:
+        raise ValueError(f"{name} must be one of {MODES}, got {mode!r}")
+
+
 def mode_code(mode: str) -> int:
     """``mode``'s code in :func:`motor_kernel` (its position in :data:`MODES`)."""
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    check_mode(mode)
     return MODES.index(mode)
 
 
 def field_arrays(field: ArrayLike | GoalField, mode: str) -> tuple[np.ndarray, np.ndarray]:
-    """The goal activation and best edges that :func:`motor_kernel` reads for ``mode``.
+    """The goal activation and best edges that :func:`motor_kernel` reads for ``mode`` (one
+    of :data:`MODES`).
 
     ``field`` is a :class:`~tgng.planner.GoalField`, or (but for ``"plan"``) an activation.
     """
-    mode_code(mode)
     if isinstance(field, GoalField):
         return field.activation, field.next_edge
     if mode == "plan":
@@ -104,8 +109,9 @@ def control_motor(graph: SensorimotorGraph, activation: ArrayLike | GoalField, n
         ``"best"``: the edge to the neighbour of highest activation;
         ``"plan"``: the edge :func:`tgng.planner.plan` takes at the node
         (:attr:`~tgng.planner.GoalField.next_edge`, the out-edge maximising
-        :math:`\gamma_{ij} a_j`, so with edge confidence and constraints the edge's own
-        factor counts, which ``"best"`` leaves out).
+        :math:`\gamma_{ij} a_j - e \|mv_{ij}\|`, eq. 3 with effort, so with edge
+        confidence and constraints the edge's own factor counts, which ``"best"`` leaves
+        out).
 
     Returns
     -------
@@ -120,10 +126,10 @@ def control_motor(graph: SensorimotorGraph, activation: ArrayLike | GoalField, n
     TypeError
         If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
+    code = mode_code(mode)
     a, next_edge = field_arrays(activation, mode)
     out = np.zeros(graph.motor.shape[1])
-    motor_kernel(graph.indptr, graph.indices, graph.motor, a, next_edge, int(node),
-                 mode_code(mode), out)
+    motor_kernel(graph.indptr, graph.indices, graph.motor, a, next_edge, int(node), code, out)
     return out
 
 
@@ -143,6 +149,14 @@ class Controller:
     mode : {"weighted", "best", "plan"}
         :func:`control_motor`'s.
     gamma : float
+
+    Attributes
+    ----------
+    field : GoalField
+        The goal field (:func:`tgng.planner.goal_field`) toward ``goal`` under the
+        constraints, computed once.
+    activation : ndarray, shape (N,)
+        Its goal activation (read-only).
 
     Examples
     --------
@@ -165,12 +179,16 @@ class Controller:
 
     def __init__(self, graph: SensorimotorGraph, goal: int, constraints: Constraints | None = None,
                  *, mode: str = "weighted", gamma: float = GAMMA) -> None:
-        mode_code(mode)
+        check_mode(mode)
         self.graph = graph
         self.goal = int(goal)
         self.mode = mode
         self.field = goal_field(graph, self.goal, constraints, gamma=gamma)
-        self.activation = self.field.activation
+
+    @property
+    def activation(self) -> np.ndarray:
+        """The goal activation of :attr:`field`."""
+        return self.field.activation
 
     def active_node(self, sensor: ArrayLike) -> int:
         """The node nearest to ``sensor``."""

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tgng._tgng_kernel import nearest
-from tgng.controller import MODES, field_arrays, mode_code, motor_kernel
+from tgng.controller import check_mode, field_arrays, mode_code, motor_kernel
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import GAMMA, Constraints, GoalField, NoPath, goal_field, plan
@@ -168,6 +168,7 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
     TypeError
         If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
+    code = mode_code(mode)
     a, next_edge = field_arrays(activation, mode)
     maze = _as_maze(maze)
     m = graph.motor.shape[1]
@@ -179,7 +180,7 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
         maze.grid, maze.exits, np.asarray(start, dtype=float), _sensor_code(sensor),
         float(distance_scale), float(noise), np.random.default_rng() if rng is None else rng,
         graph.nodes, graph.indptr, graph.indices, graph.motor,
-        a, next_edge, int(goal), mode_code(mode), int(max_steps),
+        a, next_edge, int(goal), code, int(max_steps),
         float(max_step), trace_nodes, trace_motors, trace_positions)
     if not record:
         return Episode(bool(ok), int(steps), length, plus_x, l1)
@@ -249,8 +250,7 @@ def score_map(graph: SensorimotorGraph, maze: Maze | str, *, sensor: str = "xy",
         original maze's after the world changed. Pairs whose goal cannot be reached from
         the start in ``maze`` are not tried (nor counted in ``pairs``).
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    check_mode(mode)
     maze = _as_maze(maze)
     code = _sensor_code(sensor)
     rng = np.random.default_rng(seed)

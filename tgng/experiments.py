@@ -29,6 +29,7 @@ from typing import Any, TextIO
 
 from tgng.change import DRIVE_MODES
 from tgng.cli import (
+    MODE_HELP,
     PAPER_THETA,
     ArgumentParser,
     _noise,
@@ -728,9 +729,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
     r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a TGNG parameter to override, e.g. min_share=0.3 (repeatable; tune "
                         "on the training split only)")
-    r.add_argument("--mode", choices=MODES, default="weighted",
-                   help="motor selection at scoring: activity-weighted average, the edge to "
-                        "the most active neighbour, or the plan's edge (default: weighted)")
+    r.add_argument("--mode", choices=MODES, default="weighted", help=MODE_HELP)
     c = p.add_argument_group("change only")
     c.add_argument("--mazes", default=None, metavar="A,B",
                    help="layouts, comma-separated (default: " + ",".join(CHANGE_LAYOUTS) + ")")

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from tgng.controller import MODES
+from tgng.controller import check_mode
 from tgng.learner import TGNG
 from tgng.world.env import STEP_LENGTH
 from tgng.world.generate import STYLES
@@ -193,8 +193,7 @@ def run_protocol(split: str, *, cases: Sequence[str] | None = None, seeds: int =
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         raise ValueError(f"unknown cases {unknown}; known: {', '.join(CASES)}")
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    check_mode(mode)
     out: dict[str, Any] = {"split": split, "seeds": seeds, "learner": learner or {},
                            "mode": mode, "scale": scale, "cases": {}}
     for name in names:
