@@ -24,7 +24,7 @@ import numpy as np
 from tgng.exceptions import InvalidState
 
 __all__ = ["STATE_VERSION", "MAX_COUNT", "MAX_NODES", "MAX_VALUE", "ABSENT_PARAMS", "TGNGState",
-           "StateChanges"]
+           "StateChanges", "learned_params"]
 
 #: Version of the state layout (1: edges without ids; 2: stable edge ids).
 STATE_VERSION = 2
@@ -44,6 +44,12 @@ MAX_VALUE = 1e150
 ABSENT_PARAMS: Mapping[str, Any] = {"theta": 0.4, "min_share": 0.0, "confidence": 0.0,
                                     "confidence_share": 0.7, "adapt": 0.0, "stall": 0.0,
                                     "auto_factor": 0.8, "neighbour_ageing": 0.0}
+
+
+def learned_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameters a map stored with ``params`` was learned with: ``params``, and for each
+    parameter of :data:`ABSENT_PARAMS` it does not name, the value given there."""
+    return {**ABSENT_PARAMS, **params}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -176,9 +182,8 @@ class TGNGState:
         return pos
 
     def learner_params(self) -> dict[str, Any]:
-        """The parameters the state was learned with: ``params``, and for each parameter of
-        :data:`ABSENT_PARAMS` it does not name, the value given there."""
-        return {**ABSENT_PARAMS, **self.params}
+        """The parameters the state was learned with (:func:`learned_params` of ``params``)."""
+        return learned_params(self.params)
 
     # ------------------------------------------------------------ invariants
     def validate(self) -> TGNGState:

@@ -11,7 +11,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from tgng.learner import TGNG
-from tgng.state import ABSENT_PARAMS
+from tgng.state import learned_params
 
 
 def _descriptions(doc: str) -> dict[str, str]:
@@ -62,4 +62,4 @@ def check_params(params: dict[str, Any], sensor_dim: int, motor_dim: int) -> Non
 def learned_with(stored: Mapping[str, Any]) -> dict[str, Any]:
     """Every learner parameter of a stored map as it learns (``TGNG.from_state``): those it
     names, ABSENT_PARAMS' value of their time for those it predates, else the default."""
-    return TGNG(**{**ABSENT_PARAMS, **stored}).get_params()
+    return TGNG(**learned_params(stored)).get_params()
