@@ -548,7 +548,6 @@ def cmd_explore(args: argparse.Namespace) -> int:
 
 def _explore(c: Any, args: argparse.Namespace) -> int:
     """The body of `tgng explore`, on an open httpx client."""
-    import numpy as np
 
     from tgng.world import Maze, MazeEnv, explore
 
@@ -594,8 +593,8 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
     env = MazeEnv(maze, sensor=args.sensor)
     here = tr.sensors[-1].tolist()
     goals = maze.evaluation_locations()[: args.goals]
-    reachable = []
-    for g in goals:
+    first_reachable = False  # whether the map plans to the goal the drive heads for
+    for k, g in enumerate(goals):
         goal_sensor = env.observe(g).tolist()
         r = c.post(
             f"/v1/maps/{map_id}/plan",
@@ -603,41 +602,45 @@ def _explore(c: Any, args: argparse.Namespace) -> int:
         )
         where = f"({tr.positions[-1][0]:.2f}, {tr.positions[-1][1]:.2f}) -> ({g[0]}, {g[1]})"
         if _unreachable(r):
-            print(f"plan {where}: unreachable ({r.json()['reason']})")
-            reachable.append(False)
+            print(f"plan {where}: unreachable ({r.json().get('reason', '')})")
             continue
         p = _check(r)
-        reachable.append(True)
+        first_reachable |= k == 0
         print(
             f"plan {where}: {p['hops']} hops, length {p['length']:.2f} blocks, "
             f"cost {p['cost']:.3f}, nodes {p['nodes'][:8]}{' ...' if p['hops'] > 7 else ''}"
         )
-    if len(goals) and args.drive_steps > 0 and not reachable[0]:
-        print("drive skipped: the first goal is unreachable on this map")
-    elif len(goals) and args.drive_steps > 0:
-        obs, _ = env.reset(options={"position": tr.positions[-1]})
-        goal_sensor = env.observe(goals[0]).tolist()
-        for k in range(1, args.drive_steps + 1):
-            r = c.post(
-                f"/v1/maps/{map_id}/act",
-                json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}},
-            )
-            if _unreachable(r):  # the robot reached a node with no way to the goal
-                pos = env.position
-                print(
-                    f"drive: no way on to the goal from ({pos[0]:.2f}, {pos[1]:.2f}) after "
-                    f"{k - 1} moves ({r.json()['reason']})"
-                )
-                break
-            a = _check(r)
-            if a["at_goal"]:
-                pos = env.position
-                print(
-                    f"drive to ({goals[0][0]}, {goals[0][1]}) by /act: at the goal node "
-                    f"after {k - 1} moves, at ({pos[0]:.2f}, {pos[1]:.2f})"
-                )
-                break
-            obs, *_ = env.step(np.asarray(a["motor"]))
+    if len(goals) and args.drive_steps > 0:
+        if first_reachable:
+            _drive(c, env, map_id, tr.positions[-1], goals[0], args.drive_steps)
         else:
-            print(f"drive: not at the goal after {args.drive_steps} moves")
+            print("drive skipped: the first goal is unreachable on this map")
     return 0
+
+
+def _drive(c: Any, env: Any, map_id: int, start: Any, goal: Any, steps: int) -> None:
+    """Drive the simulated robot from ``start`` to ``goal`` by /act, at most ``steps`` moves."""
+    import numpy as np
+
+    obs, _ = env.reset(options={"position": start})
+    goal_sensor = env.observe(goal).tolist()
+    for k in range(1, steps + 1):
+        r = c.post(
+            f"/v1/maps/{map_id}/act", json={"sensor": obs.tolist(), "goal": {"sensor": goal_sensor}}
+        )
+        pos = env.position
+        if _unreachable(r):  # the robot reached a node with no way to the goal
+            print(
+                f"drive: no way on to the goal from ({pos[0]:.2f}, {pos[1]:.2f}) after "
+                f"{k - 1} moves ({r.json().get('reason', '')})"
+            )
+            return
+        a = _check(r)
+        if a["at_goal"]:
+            print(
+                f"drive to ({goal[0]}, {goal[1]}) by /act: at the goal node after {k - 1} "
+                f"moves, at ({pos[0]:.2f}, {pos[1]:.2f})"
+            )
+            return
+        obs, *_ = env.step(np.asarray(a["motor"]))
+    print(f"drive: not at the goal after {steps} moves")
