@@ -188,6 +188,28 @@ def test_pgr_dijkstra_routes_as_plan(client: TestClient, pgrouting: Connection) 
         assert cost == pytest.approx(p["cost"], abs=1e-9), (start, goal)
 
 
+def test_pgr_dijkstra_routes_as_plan_with_edge_confidence(
+    client: TestClient, pgrouting: Connection
+) -> None:
+    # The learner's defaults (edge confidence): pgRouting on the view's costs finds /plan's
+    # cost, where the first view's one cost per hop found the fewest hops
+    traj = explore("teleport", 30_000, seed=0)
+    state = TGNG().partial_fit(traj.sensors, traj.motors, traj.resets).get_state()
+    map_id = _import(client, json.dumps(to_node_link("teleport", state)))
+    rng = np.random.default_rng(2)
+    pairs = [(s, g) for s, g in rng.integers(state.n_nodes, size=(30, 2)).tolist() if s != g]
+    fewer = 0  # plans that take more hops than the fewest: routes the first view missed
+    hops = _hops(state)
+    for start, goal in pairs:
+        r = _plan(client, map_id, start, goal)
+        assert r.status_code == 200, r.text
+        p = r.json()
+        _, cost = _dijkstra(pgrouting, map_id, start, goal)
+        assert cost == pytest.approx(p["cost"], abs=1e-9), (start, goal)
+        fewer += p["hops"] > hops[start, goal]
+    assert fewer > 0  # confidence made some plans longer than the fewest hops
+
+
 def _nearest(state: TGNGState, x: tuple[float, float]) -> int:
     return int(np.argmin(np.linalg.norm(state.nodes - np.array(x), axis=1)))
 
