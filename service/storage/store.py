@@ -274,6 +274,22 @@ INSERT_ROWS = 100
 #: (a large map's rows as Python objects would be hundreds of MB).
 INSERT_BLOCK = 100 * INSERT_ROWS
 
+#: PostgreSQL types of the columns an update writes or matches on, for the casts of the VALUES
+#: list of :meth:`_Writer.update` (a VALUES list's parameters have no types of their own).
+PG_TYPES = {
+    "map_id": "integer",
+    "idx": "integer",
+    "id": "bigint",
+    "prototype": "bytea",
+    "source": "integer",
+    "target": "integer",
+    "exp_forward": "double precision",
+    "exp_backward": "double precision",
+    "age": "double precision",
+    "motor_forward": "bytea",
+    "motor_backward": "bytea",
+}
+
 # Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
 EDGE_COLUMNS = (
     "source",
@@ -376,9 +392,51 @@ class _Writer:
                 [[map_id] * len(block), block.tolist(), _blobs(state.nodes[block])],
             )
 
+    def update(
+        self, table: str, names: tuple[str, ...], keys: tuple[str, ...], rows: list[tuple[Any, ...]]
+    ) -> None:
+        """UPDATE of rows, each the values of ``names`` then of ``keys``. SQLite: one statement
+        per row (``executemany``, in process). PostgreSQL: ``UPDATE ... FROM (VALUES ...)`` of
+        up to :data:`INSERT_ROWS` rows per statement: a statement per block where
+        ``executemany`` runs one per row."""
+        if not rows:
+            return
+        if self.conn.dialect.name != "postgresql":
+            sets = ", ".join(f"{c} = ?" for c in names)
+            where = " AND ".join(f"{c} = ?" for c in keys)
+            self.many(f"UPDATE {table} SET {sets} WHERE {where}", rows)
+            return
+        columns = (*names, *keys)
+        row = "(" + ", ".join(f"CAST(%s AS {PG_TYPES[c]})" for c in columns) + ")"
+        sets = ", ".join(f"{c} = u.{c}" for c in names)
+        where = " AND ".join(f"t.{c} = u.{c}" for c in keys)
+
+        def sql(n: int) -> str:
+            values = ", ".join([row] * n)
+            return (
+                f"UPDATE {table} AS t SET {sets} FROM (VALUES {values}) "
+                f"AS u ({', '.join(columns)}) WHERE {where}"
+            )
+
+        full = len(rows) // INSERT_ROWS * INSERT_ROWS
+        if full:
+            self.conn.exec_driver_sql(
+                sql(INSERT_ROWS),
+                [
+                    tuple(v for r in rows[lo : lo + INSERT_ROWS] for v in r)
+                    for lo in range(0, full, INSERT_ROWS)
+                ],
+            )
+        if full < len(rows):
+            rest = tuple(v for r in rows[full:] for v in r)
+            self.conn.exec_driver_sql(sql(len(rows) - full), rest)
+        self.rows += len(rows)
+
     def update_nodes(self, map_id: int, state: TGNGState, idx: np.ndarray) -> None:
-        self.many(
-            "UPDATE nodes SET prototype = ? WHERE map_id = ? AND idx = ?",
+        self.update(
+            "nodes",
+            ("prototype",),
+            ("map_id", "idx"),
             [
                 (blob, map_id, i)
                 for blob, i in zip(_blobs(state.nodes[idx]), idx.tolist(), strict=True)
@@ -392,9 +450,10 @@ class _Writer:
             self.insert("edges", ("map_id", "id", *EDGE_COLUMNS), columns)
 
     def update_edges(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
-        assignments = ", ".join(f"{c} = ?" for c in EDGE_COLUMNS)
-        self.many(
-            f"UPDATE edges SET {assignments} WHERE map_id = ? AND id = ?",
+        self.update(
+            "edges",
+            EDGE_COLUMNS,
+            ("map_id", "id"),
             [(*values, map_id, i) for i, *values in _edge_values(state, rows)],
         )
 

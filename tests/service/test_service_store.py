@@ -1,5 +1,6 @@
 """The store's bulk writes: a state's rows, written several per statement, read back bit for bit."""
 
+import dataclasses
 from collections.abc import Iterator
 
 import numpy as np
@@ -8,7 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.storage import db, store
-from tgng.state import TGNGState
+from tgng.state import StateChanges, TGNGState
 
 
 @pytest.fixture
@@ -73,3 +74,34 @@ def test_rows_round_trip_across_blocks(
         map_id = store.create_map(session, name="blocks", state=state).id
         session.commit()
     assert store.read_map_state(factory, map_id)[1].differences(state) == []
+
+
+@pytest.mark.parametrize("n_edges", [1, store.INSERT_ROWS, 2 * store.INSERT_ROWS + 7])
+def test_updates_round_trip_across_statements(
+    factory: sessionmaker[Session], n_edges: int
+) -> None:
+    # every stored node and edge changed (PostgreSQL: UPDATE ... FROM (VALUES ...) in blocks of
+    # INSERT_ROWS rows; SQLite: a statement per row), then read back bit for bit
+    state = _state(n_edges + 1, n_edges)
+    with factory() as session:
+        row = store.create_map(session, name="updates", state=state)
+        session.commit()
+        map_id = row.id
+    other = _state(n_edges + 1, n_edges, motor_dim=3)
+    rng = np.random.default_rng(7)
+    changed = dataclasses.replace(
+        state,
+        nodes=state.nodes[::-1].copy(),
+        edges=state.edges[:, ::-1].copy(),
+        experience=rng.uniform(0, 9, (n_edges, 2)),
+        motors=-other.motors,
+        age=other.age + 1,
+    )
+    changes = StateChanges(nodes=np.arange(changed.n_nodes), edges=changed.edge_ids.copy(),
+                           removed=np.zeros(0, dtype=np.int64))
+    with factory() as session:
+        row = store.lock_map(session, map_id)
+        written = store.write_changes(session, row, changed, changes)
+        session.commit()
+    assert written == changed.n_nodes + n_edges
+    assert store.read_map_state(factory, map_id)[1].differences(changed) == []
