@@ -618,14 +618,10 @@ def test_the_partial_search_keeps_plans_errors_and_their_order():
     with pytest.raises(NoPath) as err:
         plan(long, 0, 800, gamma=0.3)
     assert err.value.reason == "map"  # no constraint cut it: the map's own path is too dear
-    assert str(err.value) == "node 800 is more than 708 nats from node 0 (the activation " \
-        "underflows)"
-    for harmless in (Constraints({"+x": 0.0}), Constraints({"+y": 0.9})):
-        with pytest.raises(NoPath) as err:  # constraints that change nothing say the same
-            plan(long, 0, 800, harmless, gamma=0.3)
-        assert err.value.reason == "map"
-    with pytest.raises(NoPath) as err:  # a penalty on the way: too far without it already
-        plan(long, 0, 800, Constraints({"-x": 0.5, "+x": 0.5}), gamma=0.3)
+    assert str(err.value) == "node 800 is more than 708 nats from node 0 at gamma 0.3 (the " \
+        "activation underflows)"
+    with pytest.raises(NoPath) as err:  # constraints that change nothing say the same
+        plan(long, 0, 800, Constraints({"+x": 0.0}), gamma=0.3)
     assert err.value.reason == "map"
     with pytest.raises(NoPath) as err:  # a penalty that adds to the cost is the cause
         plan(long, 0, 800, Constraints({"+x": 0.9}), gamma=0.95)

@@ -539,19 +539,20 @@ def no_path(graph: SensorimotorGraph, start: int, goal: int,
             constraints: Constraints | None = None, *, gamma: float = GAMMA) -> NoPath:
     """The :class:`NoPath` for a start that has no activation toward ``goal``.
 
-    Its ``reason`` is ``"constraints"`` if the start is avoided, or the map has a path that
-    the constraints cut; else ``"map"``: the map has no path, or its every path is so dear,
-    constraints or not, that the start's activation falls below ``MIN_ACTIVATION`` (more
-    than 708 nats at ``gamma``).
+    Its ``reason`` is ``"constraints"`` if the start is avoided, or the map has a path and
+    there are constraints; else ``"map"``: the map has no path, or (with no constraints) its
+    every path is so dear that the start's activation falls below ``MIN_ACTIVATION`` (more
+    than 708 nats at ``gamma``). With constraints on a map whose paths are all that dear, the
+    reason is ``"constraints"`` too: telling the two apart would take a search of the whole
+    map without them, on a path the service answers at once (an /act that fails).
     """
     if constraints and start in constraints.avoid_nodes:
         return NoPath(f"start node {start} is one of the avoided nodes", "constraints")
     if not reachable_from(graph, start)[goal]:
         return NoPath(f"the map has no path from node {start} to node {goal}", "map")
-    # a path exists: the constraints cut it only if the start has activation without them
-    if _unconstrained(constraints) or not goal_activation(graph, goal, gamma=gamma)[start] > 0:
+    if _unconstrained(constraints):  # a path exists, and nothing but its cost cuts it
         return NoPath(f"node {goal} is more than {-math.log(MIN_ACTIVATION):.0f} nats from "
-                      f"node {start} (the activation underflows)", "map")
+                      f"node {start} at gamma {gamma:g} (the activation underflows)", "map")
     return NoPath(f"the constraints cut node {goal} off from node {start}", "constraints")
 
 
