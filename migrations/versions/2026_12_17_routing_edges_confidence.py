@@ -21,7 +21,10 @@ costs is a plan with no constraints: pgRouting's route is /plan's, the same cost
 the view sums logarithms, the planner multiplies factors) and hops. Only a route dearer than
 708 nats, which /plan answers as unreachable (tgng.planner.MIN_ACTIVATION), pgRouting still
 finds; there a hop's factor is a subnormal float to the planner, which the view's logarithms
-do not round as it does.
+do not round as it does. So is a share below the least normal double (experience 1e-310 of a
+largest 1): the planner's division loses digits there, which can move such a direction's cost
+by hundredths of a nat at a confidence below 1 (a share that rounds to 0 the view treats as
+the planner does: the dearest hop).
 
 A later migration that changes a column the view reads (of ``edges``, or ``maps.id`` and
 ``maps.params``) must drop the view first and create it again after, as b61509b5f088 says.
@@ -51,6 +54,12 @@ HOP_COST = "0.10536051565782628"
 # -ln(5e-324), the largest cost of a hop: the planner bounds kappa below by the least positive
 # float, and gamma times it rounds to that float again.
 MAX_COST = "744.4400719213812"
+# ln(2^-1075): a share exp / top below it is 0 as the planner divides (half the least double,
+# rounded to even), and 0^c = 0 gives its least kappa whatever c, so the cost is MAX_COST.
+SHARE_ROUNDS_TO_0 = "-745.1332191019412"
+# A confidence below it changes no cost (c (ln s_0 - ln s) < 1e-246 nats), and c times a small
+# logarithm could round to 0, which PostgreSQL refuses (value out of range: underflow).
+TINY_C = "1e-250"
 # The value of each parameter for a map stored before it existed (tgng.state.ABSENT_PARAMS).
 ABSENT = {"confidence": "0.0", "confidence_share": "0.7", "min_share": "0.0"}
 
@@ -76,6 +85,8 @@ def _cost(exp: str, top: str) -> str:
     doubt = f"k.c * (ln(k.s0) - {log_share})"  # -ln(kappa) where s_uv < s_0
     kept = f"""CASE WHEN k.c = 0 THEN CAST({HOP_COST} AS DOUBLE PRECISION)
                    WHEN {log_share} >= ln(k.s0) THEN CAST({HOP_COST} AS DOUBLE PRECISION)
+                   WHEN {log_share} <= {SHARE_ROUNDS_TO_0} THEN CAST({MAX_COST} AS DOUBLE PRECISION)
+                   WHEN k.c < {TINY_C} THEN CAST({HOP_COST} AS DOUBLE PRECISION)
                    WHEN {HOP_COST} + {doubt} > {MAX_COST} THEN CAST({MAX_COST} AS DOUBLE PRECISION)
                    ELSE {HOP_COST} + {doubt} END"""
     # min_share: the planner's own test, exp >= min_share * top, decides where the two sides

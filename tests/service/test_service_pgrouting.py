@@ -362,7 +362,9 @@ def test_a_share_too_small_for_a_double_costs_the_planners_most(
     # Both backends: a snapshot may hold any finite experience. A direction with 1e-250 beside
     # its source's 1e100 has a share below the least double: the view must neither fail
     # (PostgreSQL refuses an underflow) nor lose it; it costs what the planner gives it,
-    # -ln(5e-324), and with min_share it is not traversable, as for the planner.
+    # -ln(5e-324) (its share is 0 as the planner divides, whatever c: 0.1 and the least
+    # double too, whose products PostgreSQL would refuse as underflows), and with min_share
+    # it is not traversable, as for the planner.
     base = TGNG().partial_fit(*(walk(300)[k] for k in ("sensors", "motors", "resets")))
     state = base.get_state()
     exp = state.experience.copy()
@@ -372,7 +374,7 @@ def test_a_share_too_small_for_a_double_costs_the_planners_most(
     tiny, big = np.flatnonzero((src == node) & (flat > 0))[:2]
     flat[tiny], flat[big] = 1e-250, 1e100
     exp = flat.reshape(2, -1).T
-    for params in ({}, {"min_share": 0.2}):
+    for params in ({}, {"min_share": 0.2}, {"confidence": 0.1}, {"confidence": 5e-324}):
         crafted = dataclasses.replace(state, experience=exp,
                                       params={**state.params, **params}).validate()
         map_id = _import(client, json.dumps(to_node_link("crafted", crafted)))
@@ -380,7 +382,7 @@ def test_a_share_too_small_for_a_double_costs_the_planners_most(
         assert got.keys() == want.keys()
         assert max(abs(got[k] - want[k]) for k in want) < 1e-9
         far = (int(node), int(np.r_[state.edges[:, 1], state.edges[:, 0]][tiny]))
-        if params:
+        if "min_share" in params:
             assert far not in got
         else:
             assert got[far] == -math.log(np.finfo(np.float64).smallest_subnormal)
