@@ -548,7 +548,6 @@ def cmd_explore(args: argparse.Namespace) -> int:
 
 def _explore(c: Any, args: argparse.Namespace) -> int:
     """The body of `tgng explore`, on an open httpx client."""
-
     from tgng.world import Maze, MazeEnv, explore
 
     maze = Maze.load(args.maze)

@@ -17,7 +17,7 @@ from sqlalchemy import Connection, Engine, delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.exceptions import MapNotFound
-from service.storage.models import Edge, Map, Node, utcnow
+from service.storage.models import Base, Edge, Map, Node, utcnow
 from tgng.state import StateChanges, TGNGState
 
 F8 = np.dtype("<f8")
@@ -274,22 +274,6 @@ INSERT_ROWS = 100
 #: (a large map's rows as Python objects would be hundreds of MB).
 INSERT_BLOCK = 100 * INSERT_ROWS
 
-#: PostgreSQL types of the columns an update writes or matches on, for the casts of the VALUES
-#: list of :meth:`_Writer.update` (a VALUES list's parameters have no types of their own).
-PG_TYPES = {
-    "map_id": "integer",
-    "idx": "integer",
-    "id": "bigint",
-    "prototype": "bytea",
-    "source": "integer",
-    "target": "integer",
-    "exp_forward": "double precision",
-    "exp_backward": "double precision",
-    "age": "double precision",
-    "motor_forward": "bytea",
-    "motor_backward": "bytea",
-}
-
 # Columns of an edge row beyond its key, in the order of :func:`_edge_values`.
 EDGE_COLUMNS = (
     "source",
@@ -407,7 +391,12 @@ class _Writer:
             self.many(f"UPDATE {table} SET {sets} WHERE {where}", rows)
             return
         columns = (*names, *keys)
-        row = "(" + ", ".join(f"CAST(%s AS {PG_TYPES[c]})" for c in columns) + ")"
+        # a VALUES list's parameters have no types of their own: each is cast to its column's
+        types = Base.metadata.tables[table].c
+        row = ", ".join(
+            f"CAST(%s AS {types[c].type.compile(dialect=self.conn.dialect)})" for c in columns
+        )
+        row = f"({row})"
         sets = ", ".join(f"{c} = u.{c}" for c in names)
         where = " AND ".join(f"t.{c} = u.{c}" for c in keys)
 

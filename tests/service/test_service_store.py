@@ -81,21 +81,25 @@ def test_updates_round_trip_across_statements(
     factory: sessionmaker[Session], n_edges: int
 ) -> None:
     # every stored node and edge changed (PostgreSQL: UPDATE ... FROM (VALUES ...) in blocks of
-    # INSERT_ROWS rows; SQLite: a statement per row), then read back bit for bit
+    # INSERT_ROWS rows; SQLite: a statement per row), then read back bit for bit; a second map
+    # with the same node indices and edge ids is left as it was
     state = _state(n_edges + 1, n_edges)
     with factory() as session:
-        row = store.create_map(session, name="updates", state=state)
+        map_id = store.create_map(session, name="updates", state=state).id
+        other_id = store.create_map(session, name="untouched", state=state).id
         session.commit()
-        map_id = row.id
-    other = _state(n_edges + 1, n_edges, motor_dim=3)
     rng = np.random.default_rng(7)
+    experience = rng.uniform(0, 9, (n_edges, 2))
+    age = rng.uniform(0, 50, n_edges)
+    experience[0] = [0.0, 5e-324]  # zero and the least double stay whole; ages too
+    age[0] = 5e-324
     changed = dataclasses.replace(
         state,
-        nodes=state.nodes[::-1].copy(),
+        nodes=-state.nodes[::-1],
         edges=state.edges[:, ::-1].copy(),
-        experience=rng.uniform(0, 9, (n_edges, 2)),
-        motors=-other.motors,
-        age=other.age + 1,
+        experience=experience,
+        motors=rng.standard_normal(state.motors.shape),
+        age=age,
     )
     changes = StateChanges(nodes=np.arange(changed.n_nodes), edges=changed.edge_ids.copy(),
                            removed=np.zeros(0, dtype=np.int64))
@@ -105,3 +109,4 @@ def test_updates_round_trip_across_statements(
         session.commit()
     assert written == changed.n_nodes + n_edges
     assert store.read_map_state(factory, map_id)[1].differences(changed) == []
+    assert store.read_map_state(factory, other_id)[1].differences(state) == []
