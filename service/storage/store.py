@@ -265,7 +265,8 @@ def load_state(session: Session, row: Map) -> TGNGState:
 
 
 # --------------------------------------------------------------------- state -> rows
-#: Rows per INSERT statement of :meth:`_Writer.insert`: one statement of many rows costs the
+#: Rows per INSERT statement of :meth:`_Writer.insert` (and per PostgreSQL UPDATE statement of
+#: :meth:`_Writer.update`): one statement of many rows costs the
 #: driver and the database much less than as many statements of one row (a third less time
 #: for a large map's edges on SQLite), and 100 rows of 9 columns stay within SQLite's oldest
 #: limit of 999 parameters per statement.
