@@ -316,7 +316,7 @@ def drive_learning(model: TGNG, maze: Maze, start: np.ndarray, goal: int, *,
         failed = bool(info["blocked"])
         if failed:
             bumps.append(np.array(info["position"], dtype=np.float64))
-        model.partial_fit(obs[None], motor[None], failed=[info["blocked"]])
+        model.partial_fit(obs[None], motor[None], failed=[failed])
     return _driven(False, step, bumps)
 
 
@@ -453,8 +453,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
 
 def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarray,
                     gone: list[tuple[int, int]], limit: int, step_length: float,
-                    seed: int, noise: float, drives: int = 1,
-                    drive_mode: str = "plan") -> dict[str, Any]:
+                    seed: int, noise: float, drives: int,
+                    drive_mode: str) -> dict[str, Any]:
     """Drive (learning) each pair whose plan crossed what is gone; count successes, the
     plans from the pair's start that still cross afterwards, and how many of those come
     after a drive that never bumped into what is gone (its closed loop took another way,

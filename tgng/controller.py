@@ -22,24 +22,21 @@ def check_mode(mode: str, name: str = "mode") -> None:
         raise ValueError(f"{name} must be one of {MODES}, got {mode!r}")
 
 
-def mode_code(mode: str) -> int:
-    """``mode``'s code in :func:`motor_kernel` (its position in :data:`MODES`)."""
-    check_mode(mode)
-    return MODES.index(mode)
-
-
-def field_arrays(field: ArrayLike | GoalField, mode: str) -> tuple[np.ndarray, np.ndarray]:
-    """The goal activation and best edges that :func:`motor_kernel` reads for ``mode`` (one
-    of :data:`MODES`).
+def kernel_inputs(field: ArrayLike | GoalField,
+                  mode: str) -> tuple[np.ndarray, np.ndarray, int]:
+    """What :func:`motor_kernel` reads for ``mode``: the goal activation, the best edges and
+    the mode's code (its position in :data:`MODES`).
 
     ``field`` is a :class:`~tgng.planner.GoalField`, or (but for ``"plan"``) an activation.
     """
+    check_mode(mode)
+    code = MODES.index(mode)
     if isinstance(field, GoalField):
-        return field.activation, field.next_edge
+        return field.activation, field.next_edge, code
     if mode == "plan":
         raise TypeError("mode 'plan' follows the plan's edges: pass the GoalField "
                         "(tgng.planner.goal_field), not an activation")
-    return np.asarray(field, dtype=float), np.empty(0, dtype=np.int64)
+    return np.asarray(field, dtype=float), np.empty(0, dtype=np.int64), code
 
 
 @numba.njit(cache=True)
@@ -126,8 +123,7 @@ def control_motor(graph: SensorimotorGraph, activation: ArrayLike | GoalField, n
     TypeError
         If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
-    code = mode_code(mode)
-    a, next_edge = field_arrays(activation, mode)
+    a, next_edge, code = kernel_inputs(activation, mode)
     out = np.zeros(graph.motor.shape[1])
     motor_kernel(graph.indptr, graph.indices, graph.motor, a, next_edge, int(node), code, out)
     return out

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tgng._tgng_kernel import nearest
-from tgng.controller import check_mode, field_arrays, mode_code, motor_kernel
+from tgng.controller import check_mode, kernel_inputs, motor_kernel
 from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import GAMMA, Constraints, GoalField, NoPath, goal_field, plan
@@ -168,8 +168,7 @@ def run_episode(graph: SensorimotorGraph, maze: Maze | str, start: Sequence[floa
     TypeError
         If ``mode`` is ``"plan"`` and ``activation`` is not a GoalField.
     """
-    code = mode_code(mode)
-    a, next_edge = field_arrays(activation, mode)
+    a, next_edge, code = kernel_inputs(activation, mode)
     maze = _as_maze(maze)
     m = graph.motor.shape[1]
     size = int(max_steps) + 1 if record else 0
