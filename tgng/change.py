@@ -331,7 +331,8 @@ def _drive_motor(graph: SensorimotorGraph, field: GoalField, node: int, mode: st
     # (its edges have no traversal yet): a step of random heading, as the exploring robot
     # makes, until the robot is at a node with a way to the goal.
     heading = rng.uniform(0.0, 2.0 * math.pi)
-    return step_length * np.array([math.cos(heading), math.sin(heading)])
+    motor: np.ndarray = step_length * np.array([math.cos(heading), math.sin(heading)])
+    return motor
 
 
 def _driven(success: bool, steps: int, bumps: list[np.ndarray]) -> dict[str, Any]:

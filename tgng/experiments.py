@@ -538,14 +538,14 @@ def cmd_baselines(args: argparse.Namespace) -> int:
     for name in names:
         for label in dict.fromkeys(r["method"] for r in rows if r["case"] == name):
             mine = [r for r in rows if r["case"] == name and r["method"] == label]
-            s = _baseline_summary(mine)
+            stats = _baseline_summary(mine)
             summary.append({"case": name, "method": label, "runs": len(mine),
-                            **{k: {"mean": m, "sd": sd} for k, (m, sd) in s.items()}})
-            lines.append(f"{name:<22} {label:<20} {s['success'][0]:>6.1f} ± "
-                         f"{s['success'][1]:<4.1f} {s['edges_per_node'][0]:>5.2f} ± "
-                         f"{s['edges_per_node'][1]:<4.2f}"
-                         f" {s['path_ratio'][0]:>5.2f} ± {s['path_ratio'][1]:<4.2f}"
-                         f" {s['nodes'][0]:>7.0f} {len(mine):>5}")
+                            **{k: {"mean": m, "sd": sd} for k, (m, sd) in stats.items()}})
+            lines.append(f"{name:<22} {label:<20} {stats['success'][0]:>6.1f} ± "
+                         f"{stats['success'][1]:<4.1f} {stats['edges_per_node'][0]:>5.2f} ± "
+                         f"{stats['edges_per_node'][1]:<4.2f}"
+                         f" {stats['path_ratio'][0]:>5.2f} ± {stats['path_ratio'][1]:<4.2f}"
+                         f" {stats['nodes'][0]:>7.0f} {len(mine):>5}")
     seconds = time.perf_counter() - t0
     payload = {"experiment": "baselines", "command": " ".join(sys.argv), "seeds": args.seeds,
                "scale": args.scale, "seconds": seconds, "summary": summary, "rows": rows}

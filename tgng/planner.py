@@ -246,7 +246,8 @@ def _effort_costs(graph: SensorimotorGraph, constraints: Constraints | None) -> 
     :math:`e = 0`."""
     if constraints is None or constraints.effort == 0.0:
         return None
-    return constraints.effort * graph.motor_norm
+    costs: np.ndarray = constraints.effort * graph.motor_norm
+    return costs
 
 
 def _fixed_point(graph: SensorimotorGraph, goal: int, constraints: Constraints | None,

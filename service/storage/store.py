@@ -291,7 +291,8 @@ def _blobs(vectors: np.ndarray) -> list[bytes]:
     """:func:`to_blob` of each row of a 2-D array, without a Python loop (each row viewed as
     one opaque numpy item, whose Python value is its bytes)."""
     rows = np.ascontiguousarray(vectors, dtype=F8)  # a row is at least one value
-    return rows.view(f"V{rows.shape[1] * 8}").ravel().tolist()
+    blobs: list[bytes] = rows.view(f"V{rows.shape[1] * 8}").ravel().tolist()
+    return blobs
 
 
 def interleave(columns: list[list[Any]]) -> list[Any]:
