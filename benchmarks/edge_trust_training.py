@@ -15,19 +15,17 @@ import argparse
 import json
 from dataclasses import replace
 
+from tgng.experiments import parse_setting
 from tgng.robustness import CASES, run_case, training_case
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a learner parameter, its value as JSON (repeatable)")
+    p.add_argument("--set", type=parse_setting, action="append", default=[],
+                   metavar="KEY=VALUE", help="a learner parameter, its value as JSON (repeatable)")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default: 2)")
     a = p.parse_args()
-    learner = {}
-    for item in a.set:
-        key, _, value = item.partition("=")
-        learner[key] = json.loads(value)
+    learner = dict(a.set)
     out: dict[str, object] = {"set": learner}
     cases = [("1M", replace(training_case(CASES["generated"], 24), step_lengths=(0.5,),
                             blocks=None, steps=1_000_000))]

@@ -8,6 +8,7 @@ import tgng.change
 from tgng.change import (
     BUMP_NEAR,
     _bumped,
+    apply_change,
     busiest_pair,
     busiest_passage,
     crosses,
@@ -67,6 +68,20 @@ def test_busiest_pair_needs_teleporters():
     with pytest.raises(ValueError, match="no teleporter pair"):
         busiest_pair(Maze.load("empty"))
     assert 0 <= busiest_pair(Maze.load("teleport")) < len(Maze.load("teleport").pairs)
+
+
+def test_apply_change_closes_the_busiest_passage_or_takes_the_busiest_pair_away():
+    maze = Maze.load("teleport")
+    locs = maze.evaluation_locations()
+    gone, closed = apply_change(maze, "close", locs)
+    assert gone == busiest_passage(maze, locs)
+    assert all(maze.grid[b] == FREE and closed.grid[b] == WALL for b in gone)
+    assert int(np.count_nonzero(closed.grid != maze.grid)) == len(gone)
+    gone, without = apply_change(maze, "teleporter", locs)
+    pair = busiest_pair(maze, locs)
+    assert gone == list(maze.pairs[pair]) and len(gone) == 2
+    assert all(without.grid[b] == WALL for b in gone)
+    assert len(without.pairs) == len(maze.pairs) - 1
 
 
 def _graph(nodes: np.ndarray, edges: list[list[int]]) -> SensorimotorGraph:

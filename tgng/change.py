@@ -6,7 +6,7 @@ after it changed, and is scored on the start-goal pairs that are still reachable
 * :func:`busiest_passage` and :func:`busiest_pair` choose what to change: the corridor
   cross-section (or teleporter pair) whose loss makes the most routes between the nine
   evaluation locations longer, among those that leave every location reachable, so that
-  the map must re-route rather than give up;
+  the map must re-route rather than give up, and :func:`apply_change` makes that change;
 * :func:`run_change` learns ``steps`` readings, changes the maze, streams further random
   exploration from where the robot stood, and scores the map (on the original nine
   locations) after each number of further steps;
@@ -43,8 +43,8 @@ from tgng.state import TGNGState
 from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
 from tgng.world.maze import FREE, Maze
 
-__all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "busiest_passage", "busiest_pair", "crosses",
-           "drive_learning", "format_changes", "run_change", "run_changes"]
+__all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "apply_change", "busiest_passage", "busiest_pair",
+           "crosses", "drive_learning", "format_changes", "run_change", "run_changes"]
 
 #: What can change: a passage closes, or a teleporter pair is taken away.
 CHANGES = ("close", "teleporter")
@@ -184,6 +184,34 @@ CROSS_STEP = 0.05
 TELEPORT_HOP = 2.0
 #: ... by a pair whose two teleporters lie within this many blocks of its two ends.
 TELEPORT_NEAR = 1.5
+
+
+def apply_change(maze: Maze, change: str, locations: np.ndarray
+                 ) -> tuple[list[tuple[int, int]], Maze]:
+    """The blocks a change takes away, and the maze without them.
+
+    Parameters
+    ----------
+    maze : Maze
+        The maze before the change.
+    change : {"close", "teleporter"}
+        ``"close"``: the passage :func:`busiest_passage` chooses closes; ``"teleporter"``:
+        the pair :func:`busiest_pair` chooses is taken away (both its blocks).
+    locations : ndarray, shape (9, 2)
+        The evaluation locations the choice is made for.
+
+    Returns
+    -------
+    gone : list of (int, int)
+        The blocks closed or taken away.
+    changed : Maze
+        ``maze`` with them gone.
+    """
+    if change == "close":
+        gone = busiest_passage(maze, locations)
+        return gone, maze.changed(close=gone)
+    pair = busiest_pair(maze, locations)
+    return list(maze.pairs[pair]), maze.changed(remove_pairs=[pair])
 
 
 def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
@@ -414,13 +442,7 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     check_mode(drive_mode, "drive_mode")
     maze = _as_maze(layout)
     locations = maze.evaluation_locations()
-    if change == "close":
-        gone = busiest_passage(maze, locations)
-        changed = maze.changed(close=gone)
-    else:
-        pair = busiest_pair(maze, locations)
-        gone = list(maze.pairs[pair])
-        changed = maze.changed(remove_pairs=[pair])
+    gone, changed = apply_change(maze, change, locations)
     limit = step_limit(step_length)
     traj = explore(maze, steps, step_length=step_length, seed=seed, failed_moves=failed_moves,
                    noise=noise)

@@ -586,8 +586,9 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     return 0
 
 
-def _setting(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` with VALUE read as JSON where it parses (0.3, "auto", null), else text."""
+def parse_setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` with VALUE read as JSON where it parses (0.3, "auto", null), else text: the
+    type of every ``--set`` option (``tgng experiment`` and the training benchmarks)."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
@@ -726,7 +727,7 @@ def add_parser(subparsers: argparse._SubParsersAction[ArgumentParser]) -> None:
                         "; for baselines, tgng.experiments.BASELINE_CASES)")
     r.add_argument("--layouts", type=_positive_int, default=100,
                    help="training layouts to use, seeds 0..N-1 (default: 100)")
-    r.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+    r.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a TGNG parameter to override, e.g. min_share=0.3 (repeatable; tune "
                         "on the training split only)")
     r.add_argument("--mode", choices=MODES, default="weighted", help=MODE_HELP)
