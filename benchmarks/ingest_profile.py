@@ -12,10 +12,11 @@ and each kind of SQL statement (SQLAlchemy's cursor events; ``executemany`` coun
 With ``--vacuum`` (PostgreSQL) ``VACUUM ANALYZE`` runs after the map is stored, as autovacuum
 would have by then where it is on.
 
-Prints per batch the edge rows the learner changed, how many of the stored ones changed only
-their age (experience and motors as before), the milliseconds of each part and the three
-slowest kinds of statement; then the medians over the batches after the first (which restores
-the learner from the rows) as ``name: value`` lines.
+Prints per batch the edges written whole (``StateChanges.edges``) and how many of the stored
+ones changed only their age, the edges whose age alone is written (``aged``; the run stops if
+one of them changed more: experience and motors are compared), the milliseconds of each part
+and the three slowest kinds of statement; then the medians over the batches after the first
+(which restores the learner from the rows) as ``name: value`` lines.
 """
 
 import argparse
@@ -89,7 +90,8 @@ def main() -> None:
 
     @event.listens_for(engine, "after_cursor_execute")
     def ended(conn: Any, cursor: Any, statement: str, *_: Any) -> None:
-        kind = " ".join(statement.split()[:3])  # "UPDATE edges AS", "INSERT INTO nodes", ...
+        words = statement.split()  # "INSERT INTO nodes", "UPDATE edges AS t SET age", ...
+        kind = " ".join(words[: words.index("SET") + 2 if words[0] == "UPDATE" else 3])
         sql[kind][0] += 1
         sql[kind][1] += time.perf_counter() - conn.info["t0"]
 
@@ -125,15 +127,20 @@ def main() -> None:
             ms["commit"] = time.perf_counter() - t
         ms["total"] = time.perf_counter() - t0
         stored, same = age_only(before, after, changes.edges)
+        aged, aged_same = age_only(before, after, changes.aged)
+        if aged_same != aged:
+            sys.exit(f"batch {k}: {aged - aged_same} edges listed as aged changed more than age")
+        share = 100 * aged / (aged + stored)
         slowest = sorted(sql.items(), key=lambda kv: -kv[1][1])[:3]
-        print(f"batch {k}: {rows} rows written; {len(changes.edges)} edges changed, "
-              f"{same} of the {stored} stored before only in age ({100 * same / stored:.1f}%); "
+        print(f"batch {k}: {rows} rows written; {len(changes.edges)} edges written whole "
+              f"({stored} stored before, {same} of them changed only in age), {aged} only "
+              f"their age ({share:.1f}% of the stored edges rewritten); "
               + ", ".join(f"{p} {1000 * v:.0f} ms" for p, v in ms.items()) + "; "
               + ", ".join(f"{kind!r} {n:.0f} calls {1000 * s:.0f} ms" for kind, (n, s) in slowest))
         if k:
             figures["obs_per_s"].append(args.batch / ms["total"])
             figures["rows_written"].append(rows)
-            figures["age_only_pct"].append(100 * same / stored)
+            figures["age_only_pct"].append(share)
             for p, v in ms.items():
                 figures[f"{p}_ms"].append(1000 * v)
             for kind, (_, s) in sql.items():

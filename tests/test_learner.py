@@ -162,16 +162,29 @@ def test_take_changes_lists_what_a_store_must_write():
     kept = [i for i in old.edge_ids.tolist() if i not in set(changes.removed.tolist())]
     assert sorted(kept + [i for i in changes.edges.tolist() if i not in rows]) == \
         new.edge_ids.tolist()
-    untouched = np.setdiff1d(new.edge_ids, changes.edges)
+    untouched = np.setdiff1d(new.edge_ids, np.union1d(changes.edges, changes.aged))
     a, b = old.edge_rows(untouched), new.edge_rows(untouched)
     for name in TGNGState.EDGE_FIELDS:
         assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
+    # the edges listed as aged changed their age and nothing else; most of them did age
+    assert np.intersect1d(changes.aged, changes.edges).size == 0
+    a, b = old.edge_rows(changes.aged), new.edge_rows(changes.aged)
+    for name in set(TGNGState.EDGE_FIELDS) - {"age"}:
+        assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
+    assert (old.age[a] != new.age[b]).mean() > 0.5
+    # ... and the others listed as changed did change more than their age
+    stored = changes.edges[np.isin(changes.edges, old.edge_ids)]
+    a, b = old.edge_rows(stored), new.edge_rows(stored)
+    assert len(stored) > 0
+    assert ((old.experience[a] != new.experience[b]).any(axis=1)
+            | (old.motors[a] != new.motors[b]).any(axis=(1, 2))).all()
     # the new nodes, and those the winner adaptation moved (GNG step 6)
     moved = np.flatnonzero((old.nodes != new.nodes[:old.n_nodes]).any(axis=1))
     assert len(moved) > 0
     assert np.array_equal(changes.nodes, np.union1d(moved, np.arange(old.n_nodes, new.n_nodes)))
-    assert 0 < len(changes.edges) < len(new.edge_ids) // 4  # a small part of the map
-    assert model.take_changes().edges.size == 0  # asked again: nothing new
+    assert 0 < len(changes.edges) + len(changes.aged) < len(new.edge_ids) // 4  # a small part
+    again = model.take_changes()  # asked again: nothing new
+    assert again.nodes.size == again.edges.size == again.aged.size == again.removed.size == 0
 
 
 def test_map_grows_less_for_larger_theta():
@@ -437,12 +450,13 @@ def test_a_failed_move_halves_the_experience_it_contradicts_and_ages_the_neighbo
     assert [m.age_[e01] for m in (once, twice)] == [before.age_[e01]] * 2
     assert [m.age_[e12] for m in (once, twice)] == [before.age_[e12]] * 2
     assert [m.age_[e23] - before.age_[e23] for m in (once, twice)] == [1.0, 2.0]
-    # a store is told of every edge that changed: 1 -> 2 (halved) and 2-3 (aged)
+    # a store is told of every edge that changed: 1 -> 2 (halved) and 2-3 (aged only)
     model = _pushed(0)
     model.take_changes()
     model.partial_fit(np.array([[1.0]]), np.array([[1.0]]))
-    assert {int(model.edge_ids_[e12]), int(model.edge_ids_[e23])} <= set(
-        model.take_changes().edges.tolist())
+    changes = model.take_changes()
+    assert int(model.edge_ids_[e12]) in changes.edges.tolist()
+    assert int(model.edge_ids_[e23]) in changes.aged.tolist()
     # ageing the neighbours never removes the winner's own edges, even those older than a
     # max_age lowered since they aged
     model.set_params(max_age=1)

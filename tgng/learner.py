@@ -570,8 +570,9 @@ class TGNG:
     def take_changes(self) -> StateChanges:
         """What changed since the learner was restored (or created) or last asked, and forget it.
 
-        This is what a store writes after an ingest: the nodes added, the edges added, learned
-        or aged (by stable id), and the ids of edges removed.
+        This is what a store writes after an ingest: the nodes added or moved, the edges added
+        or learned, the edges that only aged (by stable id: most of them, as GNG ages every
+        edge of each winner), and the ids of edges removed.
 
         Raises
         ------
@@ -581,17 +582,21 @@ class TGNG:
         alive = self._alive()
         n, used = int(self._counts[0]), len(alive)
         nodes = np.flatnonzero(self._node_dirty[:n] & _k.CHANGED).astype(np.int64)
-        # An edge changed if it was flagged itself, or if one of its nodes won a step (which
-        # aged all its edges).
+        # An edge is flagged itself wherever anything but its age changed (added, learned,
+        # forgotten, removed); an edge not flagged whose node won a step, or was a pushed
+        # node's neighbour, changed its age and nothing else.
         aged = (self._node_dirty & _k.AGED) > 0
         ends = np.where(alive[:, None], self._ends[:used], 0)
-        flagged = (self._edge_dirty[:used] > 0) | (alive & (aged[ends[:, 0]] | aged[ends[:, 1]]))
-        edges = self._eid[:used][flagged & alive]
-        removed = np.concatenate([*self._removed, self._eid[:used][flagged & ~alive]])
+        dirty = self._edge_dirty[:used] > 0
+        only_aged = alive & ~dirty & (aged[ends[:, 0]] | aged[ends[:, 1]])
+        removed = np.concatenate([*self._removed, self._eid[:used][dirty & ~alive]])
+        changes = StateChanges(nodes=nodes, edges=self._eid[:used][dirty & alive],
+                               aged=self._eid[:used][only_aged],
+                               removed=np.sort(removed).astype(np.int64))
         self._node_dirty[:] = 0
         self._edge_dirty[:] = 0
         self._removed = []
-        return StateChanges(nodes=nodes, edges=edges, removed=np.sort(removed).astype(np.int64))
+        return changes
 
     # ------------------------------------------------------- learned state
     def _check_fitted(self) -> None:

@@ -384,13 +384,17 @@ class StateChanges:
     nodes : ndarray of int64
         Indices of nodes added or changed, ascending.
     edges : ndarray of int64
-        Ids of live edges added or changed, ascending.
+        Ids of live edges added, or changed in more than their age, ascending.
+    aged : ndarray of int64
+        Ids of live edges whose age alone changed (their ends, experience and motors are
+        as before), ascending; none of them in ``edges``.
     removed : ndarray of int64
         Ids of edges removed (possibly some added and removed since, never stored).
     """
 
     nodes: np.ndarray
     edges: np.ndarray
+    aged: np.ndarray
     removed: np.ndarray
 
 

@@ -448,6 +448,18 @@ class _Writer:
             [(*values, map_id, i) for i, *values in _edge_values(state, rows)],
         )
 
+    def update_ages(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
+        self.update(
+            "edges",
+            ("age",),
+            ("map_id", "id"),
+            [
+                (age, map_id, i)
+                for age, i in zip(state.age[rows].tolist(), state.edge_ids[rows].tolist(),
+                                  strict=True)
+            ],
+        )
+
     def delete_edges(self, map_id: int, ids: np.ndarray) -> None:
         self.many(
             "DELETE FROM edges WHERE map_id = ? AND id = ?", [(map_id, int(i)) for i in ids]
@@ -464,16 +476,22 @@ def insert_state(session: Session, row: Map, state: TGNGState) -> int:
 
 def write_changes(session: Session, row: Map, state: TGNGState, changes: StateChanges) -> int:
     """Bring the rows of a map from the state its row holds to ``state``, writing only what
-    ``changes`` lists (nodes and edges new or changed, edges removed), raise the version, and
-    return how many node and edge rows were written."""
+    ``changes`` lists (nodes and edges new or changed, the age alone of edges that only aged,
+    edges removed), raise the version, and return how many node and edge rows were written."""
     old_nodes, old_next_id = row.n_nodes, int(row.learner["next_edge_id"])
     writer = _Writer(session)
     writer.update_nodes(row.id, state, changes.nodes[changes.nodes < old_nodes])
     writer.insert_nodes(row.id, state, changes.nodes[changes.nodes >= old_nodes])
-    # Ids below the old next id are rows already stored; the others were created since.
+    # Ids below the old next id are rows already stored; the others were created since (a
+    # learner lists those in ``edges``; an aged one is inserted whole all the same).
     stored = changes.edges < old_next_id
+    aged = changes.aged < old_next_id
     writer.update_edges(row.id, state, state.edge_rows(changes.edges[stored]))
-    writer.insert_edges(row.id, state, state.edge_rows(changes.edges[~stored]))
+    # Four in five of an ingest's edge rows only aged: an UPDATE of one column is about a
+    # third of the time of the whole row's on PostgreSQL (docs/performance.md).
+    writer.update_ages(row.id, state, state.edge_rows(changes.aged[aged]))
+    created = np.union1d(changes.edges[~stored], changes.aged[~aged])
+    writer.insert_edges(row.id, state, state.edge_rows(created))
     writer.delete_edges(row.id, changes.removed[changes.removed < old_next_id])
     _write_header(row, state)
     row.version = row.version + 1

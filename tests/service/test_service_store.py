@@ -101,8 +101,9 @@ def test_updates_round_trip_across_statements(
         motors=rng.standard_normal(state.motors.shape),
         age=age,
     )
+    none = np.zeros(0, dtype=np.int64)
     changes = StateChanges(nodes=np.arange(changed.n_nodes), edges=changed.edge_ids.copy(),
-                           removed=np.zeros(0, dtype=np.int64))
+                           aged=none, removed=none)
     with factory() as session:
         row = store.lock_map(session, map_id)
         written = store.write_changes(session, row, changed, changes)
@@ -110,3 +111,34 @@ def test_updates_round_trip_across_statements(
     assert written == changed.n_nodes + n_edges
     assert store.read_map_state(factory, map_id)[1].differences(changed) == []
     assert store.read_map_state(factory, other_id)[1].differences(state) == []
+
+
+@pytest.mark.parametrize("n_edges", [3, 2 * store.INSERT_ROWS + 7])
+def test_aged_edges_are_written_age_only(factory: sessionmaker[Session], n_edges: int) -> None:
+    # Every edge's experience, motors and age changed; the even ones are listed as aged, so the
+    # store writes only their age (an age-only UPDATE, in blocks on PostgreSQL): read back, they
+    # hold the old experience and motors and the new age; the odd ones are written whole.
+    state = _state(n_edges + 1, n_edges)
+    with factory() as session:
+        map_id = store.create_map(session, name="aged", state=state).id
+        session.commit()
+    rng = np.random.default_rng(3)
+    changed = dataclasses.replace(
+        state,
+        experience=state.experience + 1.0,
+        motors=rng.standard_normal(state.motors.shape),
+        age=state.age + rng.uniform(0.5, 2.0, n_edges),
+    )
+    aged = changed.edge_ids[::2].copy()
+    changes = StateChanges(nodes=np.zeros(0, dtype=np.int64), edges=changed.edge_ids[1::2].copy(),
+                           aged=aged, removed=np.zeros(0, dtype=np.int64))
+    with factory() as session:
+        written = store.write_changes(session, store.lock_map(session, map_id), changed, changes)
+        session.commit()
+    assert written == n_edges
+    loaded = store.read_map_state(factory, map_id)[1]
+    assert np.array_equal(loaded.age, changed.age)
+    even = np.arange(n_edges) % 2 == 0
+    for name in ("experience", "motors"):
+        assert np.array_equal(getattr(loaded, name)[even], getattr(state, name)[even]), name
+        assert np.array_equal(getattr(loaded, name)[~even], getattr(changed, name)[~even]), name
