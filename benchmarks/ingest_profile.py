@@ -111,7 +111,9 @@ def main() -> None:
                 model = TGNG.from_state(store.load_state(session, row))
                 model.take_changes()
             ms["lock_restore"] = time.perf_counter() - t0
-            before = model.get_state()
+            t = time.perf_counter()
+            before = model.get_state()  # for the age-only check below, not an ingest's: untimed
+            untimed = time.perf_counter() - t
             t = time.perf_counter()
             model.partial_fit(walked.sensors[lo:hi], walked.motors[lo:hi], resets=resets)
             ms["fit"] = time.perf_counter() - t
@@ -125,7 +127,7 @@ def main() -> None:
             t = time.perf_counter()
             session.commit()
             ms["commit"] = time.perf_counter() - t
-        ms["total"] = time.perf_counter() - t0
+        ms["total"] = time.perf_counter() - t0 - untimed
         stored, same = age_only(before, after, changes.edges)
         aged, aged_same = age_only(before, after, changes.aged)
         if aged_same != aged:

@@ -148,10 +148,11 @@ def test_edge_ids_are_stable_and_never_reused():
     assert (np.diff(ids) > 0).all() and ids[-1] < model.get_state().next_edge_id
 
 
-def test_take_changes_lists_what_a_store_must_write():
+@pytest.mark.parametrize("params", [{}, {"neighbour_ageing": 0.5}, {"association": "trajectory"}])
+def test_take_changes_lists_what_a_store_must_write(params: dict[str, object]):
     traj = explore("teleport", 30_000, seed=6)
     S, M, R = traj.sensors, traj.motors, traj.resets
-    model = TGNG(max_age=20).partial_fit(S[:20_000], M[:20_000], R[:20_000])
+    model = TGNG(max_age=20, **params).partial_fit(S[:20_000], M[:20_000], R[:20_000])
     model.take_changes()
     old = model.get_state()
     model.partial_fit(S[20_000:20_100], M[20_000:20_100])
@@ -172,12 +173,14 @@ def test_take_changes_lists_what_a_store_must_write():
     for name in set(TGNGState.EDGE_FIELDS) - {"age"}:
         assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
     assert (old.age[a] != new.age[b]).mean() > 0.5
-    # ... and the others listed as changed did change more than their age
+    # ... and the others listed as changed did change more than their age (with the winner's
+    # association each learns a whole traversal; the trajectory's shares can round to nothing)
     stored = changes.edges[np.isin(changes.edges, old.edge_ids)]
     a, b = old.edge_rows(stored), new.edge_rows(stored)
     assert len(stored) > 0
-    assert ((old.experience[a] != new.experience[b]).any(axis=1)
-            | (old.motors[a] != new.motors[b]).any(axis=(1, 2))).all()
+    learned = ((old.experience[a] != new.experience[b]).any(axis=1)
+               | (old.motors[a] != new.motors[b]).any(axis=(1, 2)))
+    assert learned.all() if params.get("association") != "trajectory" else learned.mean() > 0.5
     # the new nodes, and those the winner adaptation moved (GNG step 6)
     moved = np.flatnonzero((old.nodes != new.nodes[:old.n_nodes]).any(axis=1))
     assert len(moved) > 0

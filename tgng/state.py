@@ -385,17 +385,18 @@ class StateChanges:
         Indices of nodes added or changed, ascending.
     edges : ndarray of int64
         Ids of live edges added, or changed in more than their age, ascending.
-    aged : ndarray of int64
-        Ids of live edges whose age alone changed (their ends, experience and motors are
-        as before), ascending; none of them in ``edges``.
     removed : ndarray of int64
         Ids of edges removed (possibly some added and removed since, never stored).
+    aged : ndarray of int64
+        Ids of live edges of which at most the age changed (ends, experience and motors as
+        before: an end won a step or was aged as a neighbour), ascending; none of them in
+        ``edges``. Empty by default, which leaves every changed edge to ``edges``.
     """
 
     nodes: np.ndarray
     edges: np.ndarray
-    aged: np.ndarray
     removed: np.ndarray
+    aged: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def _is_int(v: Any) -> bool:

@@ -449,6 +449,7 @@ class _Writer:
         )
 
     def update_ages(self, map_id: int, state: TGNGState, rows: np.ndarray) -> None:
+        """The ``age`` column alone of the edges at positions ``rows`` of a state."""
         self.update(
             "edges",
             ("age",),
@@ -485,12 +486,12 @@ def write_changes(session: Session, row: Map, state: TGNGState, changes: StateCh
     # Ids below the old next id are rows already stored; the others were created since (a
     # learner lists those in ``edges``; an aged one is inserted whole all the same).
     stored = changes.edges < old_next_id
-    aged = changes.aged < old_next_id
+    aged_stored = changes.aged < old_next_id
     writer.update_edges(row.id, state, state.edge_rows(changes.edges[stored]))
     # Four in five of an ingest's edge rows only aged: an UPDATE of one column is about a
     # third of the time of the whole row's on PostgreSQL (docs/performance.md).
-    writer.update_ages(row.id, state, state.edge_rows(changes.aged[aged]))
-    created = np.union1d(changes.edges[~stored], changes.aged[~aged])
+    writer.update_ages(row.id, state, state.edge_rows(changes.aged[aged_stored]))
+    created = np.union1d(changes.edges[~stored], changes.aged[~aged_stored])
     writer.insert_edges(row.id, state, state.edge_rows(created))
     writer.delete_edges(row.id, changes.removed[changes.removed < old_next_id])
     _write_header(row, state)

@@ -142,3 +142,35 @@ def test_aged_edges_are_written_age_only(factory: sessionmaker[Session], n_edges
     for name in ("experience", "motors"):
         assert np.array_equal(getattr(loaded, name)[even], getattr(state, name)[even]), name
         assert np.array_equal(getattr(loaded, name)[~even], getattr(changed, name)[~even]), name
+
+
+def test_changes_add_remove_and_age_in_one_write(factory: sessionmaker[Session]) -> None:
+    # 15 stored edges, then: one learned, two aged, two removed, five created since (two of
+    # them listed as aged, which a learner never does: they are inserted whole all the same)
+    full = _state(12, 20)
+    n = 15
+    stored = dataclasses.replace(
+        full, edge_ids=full.edge_ids[:n], edges=full.edges[:n], experience=full.experience[:n],
+        motors=full.motors[:n], age=full.age[:n], next_edge_id=int(full.edge_ids[n]),
+    )
+    with factory() as session:
+        map_id = store.create_map(session, name="mixed", state=stored).id
+        session.commit()
+    keep = np.setdiff1d(np.arange(20), [2, 5])
+    changed = dataclasses.replace(
+        full, edge_ids=full.edge_ids[keep], edges=full.edges[keep],
+        experience=full.experience[keep], motors=full.motors[keep], age=full.age[keep] + 1.0,
+    )
+    ids = full.edge_ids
+    changes = StateChanges(nodes=np.zeros(0, dtype=np.int64), edges=ids[[0, 15, 16, 17]],
+                           aged=ids[[1, 3, 18, 19]], removed=ids[[2, 5]])
+    with factory() as session:
+        written = store.write_changes(session, store.lock_map(session, map_id), changed, changes)
+        session.commit()
+    assert written == 10
+    loaded = store.read_map_state(factory, map_id)[1]
+    # edges 4 and 6..14 were not listed: their rows keep the stored age; all else is changed's
+    unlisted = np.isin(changed.edge_ids, ids[[4, *range(6, 15)]])
+    assert np.array_equal(loaded.age[unlisted], full.age[keep][unlisted])
+    loaded = dataclasses.replace(loaded, age=np.where(unlisted, loaded.age + 1.0, loaded.age))
+    assert loaded.differences(changed) == []
