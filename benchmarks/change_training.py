@@ -30,12 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from tgng.change import BUMP_NEAR, apply_change, crosses, run_change
+from tgng.change import BUMP_NEAR, apply_change, crosses, explore_on, run_change
 from tgng.experiments import parse_setting
 from tgng.learner import TGNG
 from tgng.planner import NoPath, plan
 from tgng.world.env import MazeEnv, explore
-from tgng.world.maze import FREE, Maze
+from tgng.world.maze import Maze
 
 SETS: dict[str, list[tuple[str, str]]] = {
     "22": ([(f"generated:corridors:{i}", "close") for i in (0, 2, 3, 4, 6, 7, 8, 9, 10, 12, 13,
@@ -68,10 +68,7 @@ def exploring(task: tuple[str, str, int, dict[str, Any]]) -> list[tuple[int, int
     # as run_change: 100,000 steps, the change, exploration on from where the robot stood
     traj = explore(maze, 100_000, seed=seed, failed_moves=True)
     model = TGNG(**learner).fit(traj.sensors, traj.motors, traj.resets, traj.failed)
-    last = traj.positions[-1]
-    start = last if changed.grid[changed.block_of(*last)] == FREE else None
-    more = explore(changed, max(CHECKPOINTS) + 1, seed=np.random.default_rng([seed, 1]),
-                   start=start, failed_moves=True)
+    more = explore_on(changed, traj, max(CHECKPOINTS) + 1, seed=seed)
     centres = np.array([maze.block_center(*b) for b in gone])
     gaps = np.linalg.norm(more.positions[:, None, :] - centres[None, :, :], axis=-1).min(axis=1)
     bumps = np.cumsum(more.failed & (gaps <= BUMP_NEAR))

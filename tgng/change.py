@@ -40,11 +40,12 @@ from tgng.graph import SensorimotorGraph
 from tgng.learner import TGNG
 from tgng.planner import GoalField, goal_field, plan
 from tgng.state import TGNGState
-from tgng.world.env import STEP_LENGTH, MazeEnv, _as_maze, explore
+from tgng.world.env import STEP_LENGTH, MazeEnv, Trajectory, _as_maze, explore
 from tgng.world.maze import FREE, Maze
 
 __all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "apply_change", "busiest_passage", "busiest_pair",
-           "crosses", "drive_learning", "format_changes", "run_change", "run_changes"]
+           "crosses", "drive_learning", "explore_on", "format_changes", "run_change",
+           "run_changes"]
 
 #: What can change: a passage closes, or a teleporter pair is taken away.
 CHANGES = ("close", "teleporter")
@@ -212,6 +213,35 @@ def apply_change(maze: Maze, change: str, locations: np.ndarray
         return gone, maze.changed(close=gone)
     pair = busiest_pair(maze, locations)
     return list(maze.pairs[pair]), maze.changed(remove_pairs=[pair])
+
+
+def explore_on(changed: Maze, before: Trajectory, steps: int, *, seed: int,
+               step_length: float = STEP_LENGTH, failed_moves: bool = True,
+               noise: float = 0.0) -> Trajectory:
+    """The robot's exploration after the change, on from where it stood.
+
+    Parameters
+    ----------
+    changed : Maze
+        The maze after the change.
+    before : Trajectory
+        The exploration before it: the robot goes on from its last position, or from a random
+        free block if that one is now closed.
+    steps : int
+        Steps of the new exploration.
+    seed : int
+        The exploration before the change's seed; the new one is seeded by ``[seed, 1]``.
+    step_length, failed_moves, noise
+        As :func:`tgng.world.env.explore`'s.
+
+    Returns
+    -------
+    Trajectory
+    """
+    last = before.positions[-1]
+    start = last if changed.grid[changed.block_of(*last)] == FREE else None
+    return explore(changed, steps, step_length=step_length, seed=np.random.default_rng([seed, 1]),
+                   start=start, failed_moves=failed_moves, noise=noise)
 
 
 def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
@@ -460,11 +490,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         rows.append({**base, "further": "driven",
                      **_drive_crossing(model, maze, changed, locations, gone, limit,
                                        step_length, seed, noise, drives, drive_mode)})
-    last = traj.positions[-1]
-    start = last if changed.grid[changed.block_of(*last)] == FREE else None
-    more = explore(changed, max(further) + 1, step_length=step_length,
-                   seed=np.random.default_rng([seed, 1]), start=start,
-                   failed_moves=failed_moves, noise=noise)
+    more = explore_on(changed, traj, max(further) + 1, seed=seed, step_length=step_length,
+                      failed_moves=failed_moves, noise=noise)
     done = 0
     for k in sorted(further):
         model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],
