@@ -437,16 +437,26 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
         The passage :func:`busiest_passage` chooses closes, or the pair
         :func:`busiest_pair` chooses is taken away.
     steps : int, default 100_000
+        Exploration steps learned before the change.
     further : sequence of int, default FURTHER
+        Steps of exploration after the change (streamed to the map, failed moves included) at
+        which the map is scored on the changed maze.
     learner : dict or None, default None
         Keyword parameters of :class:`tgng.learner.TGNG` (None: its defaults).
     step_length : float, default STEP_LENGTH
         The explorer's step, blocks; the goal-directed runs' step limit scales with it
         (:func:`tgng.evaluation.step_limit`).
     drive : bool, default True
+        Whether to add the driven row: the map, right after the change, drives the robot
+        between the reachable pairs whose plan crosses what is gone (``drive_learning``),
+        learning from what it senses, its failed moves included.
     failed_moves : bool, default True
+        Whether the explorations stream the robot's failed moves too (as
+        :func:`tgng.world.env.explore`'s ``failed_moves``).
     noise : float, default 0
+        Sensor noise σ of the explorations, the scoring and the drives (as ``explore``'s).
     drives : int, default 1
+        Drives per pair at most: a pair whose plan still crosses after a drive is driven again.
     drive_mode : {"plan", "weighted", "best"}, default "plan"
         :func:`drive_learning`'s ``mode``.
 
