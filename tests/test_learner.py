@@ -173,14 +173,18 @@ def test_take_changes_lists_what_a_store_must_write(params: dict[str, object]):
     for name in set(TGNGState.EDGE_FIELDS) - {"age"}:
         assert np.array_equal(getattr(old, name)[a], getattr(new, name)[b]), name
     assert (old.age[a] != new.age[b]).mean() > 0.5
-    # ... and the others listed as changed did change more than their age (with the winner's
-    # association each learns a whole traversal; the trajectory's shares can round to nothing)
+    # ... and the others listed as changed did change more than their age; with the trajectory
+    # association a share can be too small to move experience or motors, but it still learned:
+    # its age was reset
     stored = changes.edges[np.isin(changes.edges, old.edge_ids)]
     a, b = old.edge_rows(stored), new.edge_rows(stored)
     assert len(stored) > 0
     learned = ((old.experience[a] != new.experience[b]).any(axis=1)
                | (old.motors[a] != new.motors[b]).any(axis=(1, 2)))
-    assert learned.all() if params.get("association") != "trajectory" else learned.mean() > 0.5
+    if params.get("association") == "trajectory":
+        assert (new.age[b][~learned] == 0.0).all()
+    else:
+        assert learned.all()
     # the new nodes, and those the winner adaptation moved (GNG step 6)
     moved = np.flatnonzero((old.nodes != new.nodes[:old.n_nodes]).any(axis=1))
     assert len(moved) > 0

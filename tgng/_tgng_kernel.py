@@ -20,10 +20,10 @@ node_dirty, edge_dirty : uint8 (cap_nodes,), (cap_edges,)   flags since the esti
                          cleared them, what a store must write: a node's bit CHANGED where
                          it was added or moved, its bit AGED where its edges aged (it won a
                          step, or it is a neighbour of the winner under neighbour ageing or
-                         of a failed move); an edge slot's 1 where anything but its age
-                         changed: added, learned, halved or forgotten by a failed move,
-                         removed (an edge not flagged whose end is AGED changed at most its
-                         age: what a store writes of it)
+                         of a failed move); an edge slot's 1 where it was added, learned,
+                         halved or forgotten by a failed move, or removed (an edge not
+                         flagged whose end is AGED changed at most its age: what a store
+                         writes of it)
 
 A node's neighbours are kept in edge-creation order (removal shifts, never swaps),
 so the order of the learner's computations depends on the map alone.

@@ -225,18 +225,30 @@ def explore_on(changed: Maze, before: Trajectory, steps: int, *, seed: int,
     changed : Maze
         The maze after the change.
     before : Trajectory
-        The exploration before it: the robot goes on from its last position, or from a random
-        free block if that one is now closed.
+        The exploration before it: the robot goes on from its last position, or from the
+        centre of a random free block if that block is now closed.
     steps : int
-        Steps of the new exploration.
+        Readings of the new exploration (as ``explore``'s ``n_steps``).
     seed : int
-        The exploration before the change's seed; the new one is seeded by ``[seed, 1]``.
-    step_length, failed_moves, noise
-        As :func:`tgng.world.env.explore`'s.
+        The seed ``before`` was explored with; this exploration draws from
+        ``np.random.default_rng([seed, 1])``.
+    step_length : float, default STEP_LENGTH
+        The robot's step, blocks.
+    failed_moves : bool, default True
+        Stream the robot's failed moves too (``explore``'s, whose default is False).
+    noise : float, default 0
+        Sensor noise σ, as ``explore``'s.
 
     Returns
     -------
     Trajectory
+        ``steps`` readings in ``changed``, x,y sensors; its first row is a reset (no edge
+        links it to the last reading of ``before``).
+
+    Raises
+    ------
+    ValueError
+        As :func:`tgng.world.env.explore`, on a bad ``steps`` or ``step_length``.
     """
     last = before.positions[-1]
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
@@ -439,8 +451,8 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     steps : int, default 100_000
         Exploration steps learned before the change.
     further : sequence of int, default FURTHER
-        Steps of exploration after the change (streamed to the map, failed moves included) at
-        which the map is scored on the changed maze.
+        Steps of exploration after the change (streamed to the map, its failed moves too with
+        ``failed_moves``) at which the map is scored on the changed maze.
     learner : dict or None, default None
         Keyword parameters of :class:`tgng.learner.TGNG` (None: its defaults).
     step_length : float, default STEP_LENGTH
@@ -449,10 +461,10 @@ def run_change(layout: str | Maze, *, seed: int = 0, change: str = "close",
     drive : bool, default True
         Whether to add the driven row: the map, right after the change, drives the robot
         between the reachable pairs whose plan crosses what is gone (``drive_learning``),
-        learning from what it senses, its failed moves included.
+        learning from what it senses, its failed moves always included.
     failed_moves : bool, default True
-        Whether the explorations stream the robot's failed moves too (as
-        :func:`tgng.world.env.explore`'s ``failed_moves``).
+        Whether the explorations, before the change and after it, stream the robot's failed
+        moves too (as :func:`tgng.world.env.explore`'s ``failed_moves``).
     noise : float, default 0
         Sensor noise σ of the explorations, the scoring and the drives (as ``explore``'s).
     drives : int, default 1

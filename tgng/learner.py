@@ -582,10 +582,10 @@ class TGNG:
         alive = self._alive()
         n, used = int(self._counts[0]), len(alive)
         nodes = np.flatnonzero(self._node_dirty[:n] & _k.CHANGED).astype(np.int64)
-        # An edge is flagged itself wherever anything but its age changed (added, learned,
-        # halved or forgotten by a failed move, removed); an edge not flagged with an AGED end
-        # (one that won a step, or was aged as the winner's or a pushed node's neighbour)
-        # changed at most its age.
+        # An edge is flagged itself where it was added, learned, halved or forgotten by a failed
+        # move, or removed: whatever changes its ends, experience or motors; an edge not
+        # flagged with an AGED end (one that won a step, or was aged as the winner's or a
+        # pushed node's neighbour) changed at most its age.
         aged = (self._node_dirty & _k.AGED) > 0
         ends = np.where(alive[:, None], self._ends[:used], 0)
         dirty = self._edge_dirty[:used] > 0

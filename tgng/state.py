@@ -384,7 +384,9 @@ class StateChanges:
     nodes : ndarray of int64
         Indices of nodes added or changed, ascending.
     edges : ndarray of int64
-        Ids of live edges added, or changed in more than their age, ascending.
+        Ids of live edges added, learned (age reset; experience and motors changed too, but
+        for a trajectory share too small to move them), or halved or forgotten by a failed
+        move, ascending: a store writes them whole.
     removed : ndarray of int64
         Ids of edges removed (possibly some added and removed since, never stored).
     aged : ndarray of int64

@@ -146,7 +146,9 @@ def test_aged_edges_are_written_age_only(factory: sessionmaker[Session], n_edges
 
 def test_changes_add_remove_and_age_in_one_write(factory: sessionmaker[Session]) -> None:
     # 15 stored edges, then: one learned, two aged, two removed, five created since (two of
-    # them listed as aged, which a learner never does: they are inserted whole all the same)
+    # them listed as aged, which a learner never does: they are inserted whole all the same).
+    # Edges 0, 1 and 3 get new experience in the new state: written whole for 0, age only for
+    # 1 and 3 (read back, they keep the stored experience).
     full = _state(12, 20)
     n = 15
     stored = dataclasses.replace(
@@ -156,10 +158,12 @@ def test_changes_add_remove_and_age_in_one_write(factory: sessionmaker[Session])
     with factory() as session:
         map_id = store.create_map(session, name="mixed", state=stored).id
         session.commit()
-    keep = np.setdiff1d(np.arange(20), [2, 5])
+    keep = np.setdiff1d(np.arange(20), [2, 5])  # edges 0, 1 and 3 are at positions 0, 1 and 2
+    experience = full.experience[keep].copy()
+    experience[[0, 1, 2]] += 1.0
     changed = dataclasses.replace(
         full, edge_ids=full.edge_ids[keep], edges=full.edges[keep],
-        experience=full.experience[keep], motors=full.motors[keep], age=full.age[keep] + 1.0,
+        experience=experience, motors=full.motors[keep], age=full.age[keep] + 1.0,
     )
     ids = full.edge_ids
     changes = StateChanges(nodes=np.zeros(0, dtype=np.int64), edges=ids[[0, 15, 16, 17]],
@@ -172,5 +176,9 @@ def test_changes_add_remove_and_age_in_one_write(factory: sessionmaker[Session])
     # edges 4 and 6..14 were not listed: their rows keep the stored age; all else is changed's
     unlisted = np.isin(changed.edge_ids, ids[[4, *range(6, 15)]])
     assert np.array_equal(loaded.age[unlisted], full.age[keep][unlisted])
-    loaded = dataclasses.replace(loaded, age=np.where(unlisted, loaded.age + 1.0, loaded.age))
+    assert np.array_equal(loaded.experience[[1, 2]], full.experience[[1, 3]])
+    restored = loaded.experience.copy()
+    restored[[1, 2]] += 1.0
+    loaded = dataclasses.replace(loaded, experience=restored,
+                                 age=np.where(unlisted, loaded.age + 1.0, loaded.age))
     assert loaded.differences(changed) == []
