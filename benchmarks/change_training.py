@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from tgng.change import BUMP_NEAR, apply_change, crosses, explore_on, run_change
+from tgng.change import apply_change, crosses, explore_on, near_blocks, reachable_pairs, run_change
 from tgng.experiments import parse_setting
 from tgng.learner import TGNG
 from tgng.planner import NoPath, plan
@@ -70,13 +70,9 @@ def exploring(task: tuple[str, str, int, dict[str, Any]]) -> list[tuple[int, int
     model = TGNG(**learner).fit(traj.sensors, traj.motors, traj.resets, traj.failed)
     more = explore_on(changed, traj, max(CHECKPOINTS) + 1, seed=seed)
     centres = np.array([maze.block_center(*b) for b in gone])
-    gaps = np.linalg.norm(more.positions[:, None, :] - centres[None, :, :], axis=-1).min(axis=1)
-    bumps = np.cumsum(more.failed & (gaps <= BUMP_NEAR))
+    bumps = np.cumsum(more.failed & near_blocks(more.positions, centres))
     readings = [MazeEnv(maze).observe(loc) for loc in locations]
-    part = changed.components()
-    pairs = [(s, g) for s in range(len(locations)) for g in range(len(locations))
-             if s != g and part[changed.block_of(*locations[s])]
-             == part[changed.block_of(*locations[g])]]
+    pairs = reachable_pairs(changed, locations)
     out, done = [], 0
     for k in CHECKPOINTS:
         model.partial_fit(more.sensors[done:k + 1], more.motors[done:k + 1],

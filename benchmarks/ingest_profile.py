@@ -48,13 +48,11 @@ SCALE, STEPS = 0.08, 2_800_000  # scale.py's full-size map
 
 def age_only(before: Any, after: Any, changed: np.ndarray) -> tuple[int, int]:
     """(changed edges stored before, of which only the age changed)."""
-    old = {int(i): k for k, i in enumerate(before.edge_ids)}
-    new = {int(i): k for k, i in enumerate(after.edge_ids)}
-    kept = [i for i in changed.tolist() if i in old and i in new]
-    same = sum(1 for i in kept
-               if np.array_equal(before.experience[old[i]], after.experience[new[i]])
-               and np.array_equal(before.motors[old[i]], after.motors[new[i]]))
-    return len(kept), same
+    kept = changed[np.isin(changed, before.edge_ids) & np.isin(changed, after.edge_ids)]
+    a, b = before.edge_rows(kept), after.edge_rows(kept)
+    same = ((before.experience[a] == after.experience[b]).all(axis=1)
+            & (before.motors[a] == after.motors[b]).all(axis=(1, 2)))
+    return len(kept), int(same.sum())
 
 
 def main() -> None:

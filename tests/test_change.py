@@ -7,13 +7,14 @@ import pytest
 import tgng.change
 from tgng.change import (
     BUMP_NEAR,
-    _bumped,
     apply_change,
     busiest_pair,
     busiest_passage,
     crosses,
     drive_learning,
     format_changes,
+    near_blocks,
+    reachable_pairs,
     run_change,
 )
 from tgng.cli import main
@@ -82,6 +83,13 @@ def test_apply_change_closes_the_busiest_passage_or_takes_the_busiest_pair_away(
     assert gone == list(maze.pairs[pair]) and len(gone) == 2
     assert all(without.grid[b] == WALL for b in gone)
     assert len(without.pairs) == len(maze.pairs) - 1
+
+
+def test_reachable_pairs_are_the_ordered_pairs_a_changed_maze_still_connects():
+    halves = Maze.from_text("#######\n#..#..#\n#..#..#\n#######\n", name="halves")
+    locs = np.array([halves.block_center(*b) for b in [(1, 1), (1, 4), (2, 2), (2, 5)]])
+    assert reachable_pairs(halves, locs) == [(0, 2), (1, 3), (2, 0), (3, 1)]
+    assert reachable_pairs(halves, locs[:2]) == []
 
 
 def _graph(nodes: np.ndarray, edges: list[list[int]]) -> SensorimotorGraph:
@@ -295,10 +303,11 @@ def test_a_drive_from_a_node_with_no_way_on_explores_instead_of_giving_up():
 
 def test_a_drive_bumped_into_what_is_gone_if_a_failed_move_was_near_a_gone_block():
     centres = np.array([[1.5, 1.5], [9.5, 1.5]])
-    assert not _bumped(np.empty((0, 2)), centres)  # no failed move at all
-    assert _bumped(np.array([[5.0, 5.0], [2.0, 1.5]]), centres)  # .5 from the first
-    assert _bumped(np.array([[9.5, 1.5 + BUMP_NEAR]]), centres)  # at the limit
-    assert not _bumped(np.array([[5.0, 1.5], [9.5, 3.0]]), centres)  # too far from both
+    assert near_blocks(np.empty((0, 2)), centres).tolist() == []  # no failed move at all
+    # .5 from the first; far from both
+    assert near_blocks(np.array([[5.0, 5.0], [2.0, 1.5]]), centres).tolist() == [False, True]
+    assert near_blocks(np.array([[9.5, 1.5 + BUMP_NEAR]]), centres).tolist() == [True]  # limit
+    assert not near_blocks(np.array([[5.0, 1.5], [9.5, 3.0]]), centres).any()  # too far
 
 
 def _record_motors(model: TGNG) -> list[np.ndarray]:

@@ -44,8 +44,8 @@ from tgng.world.env import STEP_LENGTH, MazeEnv, Trajectory, _as_maze, explore
 from tgng.world.maze import FREE, Maze
 
 __all__ = ["CHANGES", "DRIVE_MODES", "FURTHER", "apply_change", "busiest_passage", "busiest_pair",
-           "crosses", "drive_learning", "explore_on", "format_changes", "run_change",
-           "run_changes"]
+           "crosses", "drive_learning", "explore_on", "format_changes", "near_blocks",
+           "reachable_pairs", "run_change", "run_changes"]
 
 #: What can change: a passage closes, or a teleporter pair is taken away.
 CHANGES = ("close", "teleporter")
@@ -254,6 +254,23 @@ def explore_on(changed: Maze, before: Trajectory, steps: int, *, seed: int,
     start = last if changed.grid[changed.block_of(*last)] == FREE else None
     return explore(changed, steps, step_length=step_length, seed=np.random.default_rng([seed, 1]),
                    start=start, failed_moves=failed_moves, noise=noise)
+
+
+def reachable_pairs(changed: Maze, locations: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, goal) pairs of indices into ``locations``, start before goal in row-major
+    order and never equal, whose blocks ``changed`` still connects (teleporters counted)."""
+    part = changed.components()
+    label = [part[changed.block_of(*loc)] for loc in locations]
+    return [(s, g) for s in range(len(locations)) for g in range(len(locations))
+            if s != g and label[s] == label[g]]
+
+
+def near_blocks(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Whether each of ``points`` (shape (k, 2)) is within :data:`BUMP_NEAR` blocks of one of
+    the ``centres`` (shape (c, 2)) of blocks gone; bool, shape (k,)."""
+    gaps = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)  # (k, c)
+    near: np.ndarray = np.any(gaps <= BUMP_NEAR, axis=1)
+    return near
 
 
 def crosses(graph: SensorimotorGraph, path: Sequence[int], maze: Maze,
@@ -536,31 +553,27 @@ def _drive_crossing(model: TGNG, maze: Maze, changed: Maze, locations: np.ndarra
     centres = np.array([maze.block_center(*b) for b in gone])
     readings = [MazeEnv(maze).observe(loc) for loc in locations]
     nodes = [graph.nearest(r) for r in readings]
-    reachable = changed.components()
     state = model.get_state()
     tried = reached = unbumped = 0
     still = [0] * drives  # plans still crossing after each drive
-    for s, start in enumerate(nodes):
-        for g, goal in enumerate(nodes):
-            if s == g or reachable[changed.block_of(*locations[s])] != reachable[
-                    changed.block_of(*locations[g])]:
-                continue
-            try:
-                path = plan(graph, start, goal).nodes
-            except NoPath:
-                continue
-            if not crosses(graph, path, maze, gone):
-                continue
-            tried += 1
-            first, crossing = _drive_pair(state, changed, maze, gone, locations[s],
-                                          readings[s], goal, drives=drives, limit=limit,
-                                          step_length=step_length, noise=noise,
-                                          seed=[seed, s, g], mode=drive_mode)
-            reached += first["success"]
-            for k, still_crossing in enumerate(crossing):
-                still[k] += still_crossing
-            if crossing[0]:
-                unbumped += not _bumped(first["bumps"], centres)
+    for s, g in reachable_pairs(changed, locations):
+        goal = nodes[g]
+        try:
+            path = plan(graph, nodes[s], goal).nodes
+        except NoPath:
+            continue
+        if not crosses(graph, path, maze, gone):
+            continue
+        tried += 1
+        first, crossing = _drive_pair(state, changed, maze, gone, locations[s],
+                                      readings[s], goal, drives=drives, limit=limit,
+                                      step_length=step_length, noise=noise,
+                                      seed=[seed, s, g], mode=drive_mode)
+        reached += first["success"]
+        for k, still_crossing in enumerate(crossing):
+            still[k] += still_crossing
+        if crossing[0]:
+            unbumped += not near_blocks(first["bumps"], centres).any()
     return {"success": reached, "pairs": tried, "still_crossing": still[0],
             "still_unbumped": unbumped, "still_by_drive": still, "nodes": graph.n_nodes,
             "edges": model.n_edges_}
@@ -590,13 +603,6 @@ def _drive_pair(state: TGNGState, changed: Maze, maze: Maze, gone: list[tuple[in
         else:
             crossing.append(crosses(after, again, maze, gone))
     return runs[0], crossing
-
-
-def _bumped(bumps: np.ndarray, centres: np.ndarray) -> bool:
-    """Whether any failed move (positions ``bumps``, shape (k, 2)) was within ``BUMP_NEAR``
-    blocks of one of the gone blocks' ``centres`` (shape (c, 2))."""
-    gaps = np.linalg.norm(bumps[:, None, :] - centres[None, :, :], axis=-1)  # (k, c)
-    return bool(np.any(gaps <= BUMP_NEAR))
 
 
 def run_changes(layouts: Sequence[str], *, seeds: int = 3, jobs: int = 1,
